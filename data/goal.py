@@ -1,0 +1,76 @@
+"""Goal registration (SPEC §4): the TCP pose with plug and socket mated becomes p_goal.
+
+Interactive: the operator mates the plug and registers the current TCP pose. Headless: the
+scripted guided insertion does it. Either way the record keeps the object, the socket
+pose and the time, and the error against the simulator's ground truth (only a simulator
+can report it).
+"""
+from __future__ import annotations
+
+import json
+import math
+import os
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from sim.guided import guided_insertion
+from sim.pose import wrap_angle
+from sim.workcell import Workcell
+
+
+@dataclass
+class GoalRecord:
+    object_name: str
+    p_goal: list[float]            # (4,) registered TCP pose, world, m / rad
+    T_world_socket: list[float]    # (4,) socket pose at registration (ground truth)
+    p_goal_true: list[float]       # (4,) ground-truth mated pose
+    error_mm: float                # horizontal + vertical position error vs ground truth
+    error_deg: float               # yaw error (symmetry-wrapped) vs ground truth
+    mode: str                      # "current" | "auto"
+    created_unix: float
+    inserted: bool = True          # the plug was seated when registered
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    def save(self, path: str | Path) -> None:
+        """Atomic JSON write (tmp + rename), so a crash never leaves half a goal file."""
+        p = Path(path)
+        p.parent.mkdir(parents=True, exist_ok=True)
+        tmp = p.with_name(p.name + ".tmp")
+        tmp.write_text(json.dumps(self.to_dict(), indent=1))
+        os.replace(tmp, p)
+
+    @classmethod
+    def load(cls, path: str | Path) -> "GoalRecord":
+        d = json.loads(Path(path).read_text())
+        return cls(**d)
+
+
+def _record(wc: Workcell, p_goal: np.ndarray, mode: str, inserted: bool) -> GoalRecord:
+    g_true = wc.goal_near(wc.goal_true(), float(p_goal[3]))
+    err = np.asarray(p_goal) - g_true
+    return GoalRecord(
+        object_name=wc.spec.name, p_goal=[float(x) for x in p_goal],
+        T_world_socket=[float(x) for x in wc.socket_pose],
+        p_goal_true=[float(x) for x in g_true],
+        error_mm=round(float(np.linalg.norm(err[:3]) * 1000.0), 4),
+        error_deg=round(abs(math.degrees(float(wrap_angle(err[3], max(wc.symmetry, 1))))) if wc.symmetry else 0.0, 4),
+        mode=mode, created_unix=time.time(), inserted=bool(inserted))
+
+
+def register_current(wc: Workcell) -> GoalRecord:
+    """Register the current measured TCP pose (the operator has mated plug and socket)."""
+    return _record(wc, wc.tcp_pose(), "current", wc.success())
+
+
+def register_auto(wc: Workcell, rng: np.random.Generator) -> GoalRecord:
+    """Run the scripted guided insertion and register the seated pose. Raises if it fails."""
+    res = guided_insertion(wc, rng)
+    if not res.inserted:
+        raise RuntimeError(f"automatic goal registration failed: guided insertion of "
+                           f"{wc.spec.name} did not seat the plug (depth {res.depth_mm:.2f} mm)")
+    return _record(wc, wc.tcp_pose(), "auto", True)

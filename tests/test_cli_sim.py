@@ -1,0 +1,48 @@
+"""The `studio` CLI contract of the workcell issue, run as real subprocesses."""
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import cv2
+
+ROOT = Path(__file__).resolve().parents[1]
+STUDIO = [sys.executable, "-m", "studio.cli"]
+EXAMPLE = ROOT / "tests" / "data" / "hex-12.toml"
+
+
+def run(*args, check=True):
+    p = subprocess.run([*STUDIO, *args], capture_output=True, text=True, cwd=ROOT, timeout=300)
+    if check:
+        assert p.returncode == 0, p.stderr
+    return p
+
+
+def test_objects_json():
+    objs = json.loads(run("objects", "--json").stdout)
+    assert len(objs) == 35
+    assert set(objs[0]) == {"name", "category", "split", "symmetry"}
+    assert sum(o["split"] == "heldout" for o in objs) == 15
+
+
+def test_sim_check_user_file():
+    p = run("sim", "check", "--object", str(EXAMPLE), "--seed", "7", "--json")
+    r = json.loads(p.stdout.strip().splitlines()[-1])
+    assert r["object"] == "hex-12" and r["inserted"] is True and r["depth_mm"] > 9.6
+    assert {"steps", "sim_time_s"} <= set(r)
+
+
+def test_sim_check_broken_file_names_field(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text("".join(l for l in EXAMPLE.read_text().splitlines(True) if not l.startswith("depth_mm")))
+    p = run("sim", "check", "--object", str(bad), "--json", check=False)
+    assert p.returncode != 0 and "depth_mm" in p.stderr
+
+
+def test_render_writes_both_views(tmp_path):
+    p = run("render", "--object", "hdmi", "--out", str(tmp_path), "--seed", "2")
+    files = json.loads(p.stdout)["files"]
+    assert len(files) == 2
+    for f in files:
+        img = cv2.imread(f)
+        assert img is not None and img.shape == (96, 96, 3) and img.std() > 5

@@ -1,0 +1,544 @@
+"""Data format layer: episodes (MCAP), recovery, index, dataset, stats, rerun export."""
+from __future__ import annotations
+
+import json
+import os
+import pickle
+import signal
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from hypothesis import given, settings
+from hypothesis import strategies as hst
+
+from data.dataset import DeltaPoseDataset
+from data.episode import (SIM_EPOCH_NS, TOPIC_EPISODE, TOPIC_IMAGES, TOPIC_LABEL, TOPIC_TCP, EpisodeReader,
+                          EpisodeWriter, _metadata_record, _pose_msg, encode_jpeg, pose_from_msg, recover, t_to_ns)
+from data.index import DatasetIndex
+from data.sample import EpisodeMeta, Sample
+from data.stats import dataset_stats
+from sim.pose import ominus
+
+ROOT = Path(__file__).resolve().parents[1]
+GOLDEN_DIR = Path(__file__).parent / "golden"
+H = W = 32
+
+
+# ---------------------------------------------------------------------------- helpers
+def make_meta(**kw) -> EpisodeMeta:
+    d = dict(object_name="usb-a", symmetry=2, kind="sweep", split="train", p_goal=[0.55, 0.01, 0.03, 0.2],
+             T_world_socket=[0.55, 0.01, 0.02, 0.2], hz=10.0, image_size=(H, W), seed=3,
+             object_toml='name = "usb-a"\n', config={"table_rgba": [1, 1, 1, 1]})
+    d.update(kw)
+    return EpisodeMeta(**d)
+
+
+def pattern(i: int, cam: int, h: int = H, w: int = W) -> np.ndarray:
+    """Smooth RGB pattern (JPEG-friendly), distinct per sample and camera."""
+    y, x = np.mgrid[0:h, 0:w].astype(np.float64)
+    r = 127 + 100 * np.sin(x / 5.0 + 0.3 * i)
+    g = 127 + 100 * np.cos(y / 6.0 - 0.2 * i)
+    b = np.full_like(x, 40.0 + 80 * cam + (i % 7) * 10)
+    return np.stack([r, g, b], axis=-1).astype(np.uint8)
+
+
+def make_samples(n: int, hz: float = 10.0, t0: float = 0.0, seed: int = 0) -> list[Sample]:
+    rng = np.random.default_rng(seed)
+    out = []
+    for i in range(n):
+        p = np.array([0.5 + rng.uniform(-0.08, 0.08), rng.uniform(-0.08, 0.08), rng.uniform(0.04, 0.15),
+                      rng.uniform(-0.7, 0.7)])
+        out.append(Sample(t_sim=t0 + i / hz, T_world_tcp=p, images=(pattern(i, 0), pattern(i, 1)),
+                          contact=bool(i % 4 == 0)))
+    return out
+
+
+def write_episode(path: Path, n: int = 12, meta: EpisodeMeta | None = None, **wkw) -> tuple[Path, list[Sample]]:
+    meta = meta or make_meta()
+    samples = make_samples(n, hz=meta.hz)
+    with EpisodeWriter(path, meta, **wkw) as w:
+        for s in samples:
+            w.add(s)
+    return w.path, samples
+
+
+def write_raw_episode(path: Path, meta: EpisodeMeta, log_times_s: list[float], drop_image_b: set[int] = frozenset()):
+    """An episode written with the raw mcap Writer, with chosen log times / missing messages."""
+    from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
+    from foxglove_schemas_protobuf.PoseInFrame_pb2 import PoseInFrame
+    from mcap.writer import Writer
+    from mcap_protobuf.schema import build_file_descriptor_set
+
+    with open(path, "wb") as f:
+        w = Writer(f)
+        w.start()
+        w.add_metadata("episode", _metadata_record(meta))
+        si = w.register_schema("foxglove.CompressedImage", "protobuf",
+                               build_file_descriptor_set(CompressedImage).SerializeToString())
+        sp = w.register_schema("foxglove.PoseInFrame", "protobuf",
+                               build_file_descriptor_set(PoseInFrame).SerializeToString())
+        sj = w.register_schema("easyinsert.Label", "jsonschema", b"{}")
+        ca = w.register_channel(TOPIC_IMAGES[0], "protobuf", si)
+        cb = w.register_channel(TOPIC_IMAGES[1], "protobuf", si)
+        ct = w.register_channel(TOPIC_TCP, "protobuf", sp)
+        cl = w.register_channel(TOPIC_LABEL, "json", sj)
+        ce = w.register_channel(TOPIC_EPISODE, "json", sj)
+        w.add_message(ce, SIM_EPOCH_NS, meta.to_json().encode(), SIM_EPOCH_NS)
+        for i, t in enumerate(log_times_s):
+            ns = t_to_ns(t)
+            pose = [0.5, 0.0, 0.1, 0.1 * i]
+            img = CompressedImage(data=encode_jpeg(pattern(i, 0)), format="jpeg").SerializeToString()
+            w.add_message(ca, ns, img, ns)
+            if i not in drop_image_b:
+                w.add_message(cb, ns, img, ns)
+            w.add_message(ct, ns, _pose_msg(pose, ns), ns)
+            w.add_message(cl, ns, json.dumps({"t_sim": t, "T_world_tcp": pose, "contact": False}).encode(), ns)
+        w.finish()
+
+
+# ---------------------------------------------------------------------------- sample / meta
+def test_meta_json_round_trip_and_validation():
+    m = make_meta(tags=["a", "b"])
+    m2 = EpisodeMeta.from_json(m.to_json())
+    assert m2 == m and isinstance(m2.image_size, tuple) and len(m.episode_id) == 32
+    with pytest.raises(ValueError, match="kind"):
+        make_meta(kind="teleop")
+    with pytest.raises(ValueError, match="p_goal"):
+        make_meta(p_goal=[1, 2, 3])
+    with pytest.raises(ValueError, match="missing"):
+        EpisodeMeta.from_dict({"object_name": "x"})
+
+
+@settings(max_examples=60, deadline=None)
+@given(hst.lists(hst.floats(-2, 2, allow_nan=False), min_size=3, max_size=3), hst.floats(-3.14159, 3.14159))
+def test_pose_message_round_trip(xyz, psi):
+    p = np.array(xyz + [psi])
+    np.testing.assert_allclose(pose_from_msg(_pose_msg(p, SIM_EPOCH_NS)), p, atol=1e-12)
+
+
+# ---------------------------------------------------------------------------- writer / reader
+def test_round_trip(tmp_path):
+    meta = make_meta()
+    path, samples = write_episode(tmp_path / "ep.mcap", n=15, meta=meta)
+    assert path.exists() and not (tmp_path / "ep.mcap.partial").exists()
+    with EpisodeReader(path) as r:
+        assert len(r) == 15 and r.complete and not r.recovered
+        assert r.meta == meta
+        np.testing.assert_array_equal(r.t_sim, [s.t_sim for s in samples])
+        np.testing.assert_array_equal(r.T_world_tcp, np.stack([s.T_world_tcp for s in samples]))
+        np.testing.assert_array_equal(r.contact, [s.contact for s in samples])
+        np.testing.assert_allclose(r.delta_p(), ominus(meta.p_goal, r.T_world_tcp, 2))
+        for i in (0, 7, -1):
+            s = r[i]
+            for cam in (0, 1):
+                img = s.images[cam]
+                assert img.shape == (H, W, 3) and img.dtype == np.uint8
+                err = np.abs(img.astype(int) - samples[i].images[cam].astype(int)).mean()
+                assert err < 6, err  # JPEG q90 on a smooth pattern; an RGB/BGR swap gives ~60
+        assert [e.index for e in r][:3] == [0, 1, 2]
+        with pytest.raises(IndexError):
+            r[15]
+
+
+def test_standard_mcap_tools_read_it(tmp_path):
+    from mcap.reader import make_reader
+    from mcap_protobuf.decoder import DecoderFactory
+
+    meta = make_meta()
+    path, samples = write_episode(tmp_path / "ep.mcap", n=5, meta=meta)
+    with open(path, "rb") as f:
+        rd = make_reader(f, decoder_factories=[DecoderFactory()])
+        summary = rd.get_summary()
+        names = {c.topic: summary.schemas[c.schema_id].name for c in summary.channels.values()}
+        assert names["/wrist_a/image"] == names["/wrist_b/image"] == "foxglove.CompressedImage"
+        assert names["/tcp"] == names["/goal"] == "foxglove.PoseInFrame"
+        assert summary.statistics.channel_message_counts and summary.statistics.message_count == 5 * 4 + 2
+        md = {m.name: m.metadata for m in rd.iter_metadata()}
+        assert EpisodeMeta.from_json(md["episode"]["meta"]) == meta
+        tcp, imgs, labels = [], [], []
+        for schema, channel, message, dec in rd.iter_decoded_messages(topics=["/tcp", "/wrist_a/image"]):
+            if channel.topic == "/tcp":
+                assert dec.frame_id == "world"
+                tcp.append(pose_from_msg(message.data))
+            else:
+                assert dec.format == "jpeg" and dec.frame_id == "wrist_a"
+                imgs.append(dec.data)
+        for schema, channel, message in rd.iter_messages(topics=["/label"]):
+            assert schema.encoding == "jsonschema" and channel.message_encoding == "json"
+            labels.append(json.loads(message.data))
+        assert len(imgs) == 5 and len(labels) == 5
+        np.testing.assert_allclose(np.stack(tcp), np.stack([s.T_world_tcp for s in samples]), atol=1e-12)
+        assert labels[0]["t_sim"] == samples[0].t_sim
+        np.testing.assert_allclose(labels[1]["delta_p"], ominus(meta.p_goal, samples[1].T_world_tcp, 2))
+
+
+def test_pre_encoded_jpegs_stored_verbatim(tmp_path):
+    jpa, jpb = encode_jpeg(pattern(0, 0), 50), encode_jpeg(pattern(0, 1), 50)
+    with EpisodeWriter(tmp_path / "e.mcap", make_meta()) as w:
+        w.add(Sample(t_sim=0.0, T_world_tcp=np.zeros(4), images=None, contact=False, jpegs=(jpa, jpb)))
+    with EpisodeReader(tmp_path / "e.mcap") as r:
+        assert r.jpeg(0, 0) == jpa and r.jpeg(0, 1) == jpb
+
+
+def test_writer_errors_and_partial_lifecycle(tmp_path):
+    meta = make_meta()
+    w = EpisodeWriter(tmp_path / "e.mcap", meta)
+    assert w.partial_path.exists() and not w.path.exists()
+    with pytest.raises(ValueError, match="image_size"):
+        w.add(Sample(0.0, np.zeros(4), (np.zeros((8, 8, 3), np.uint8),) * 2, False))
+    with pytest.raises(ValueError, match="T_world_tcp"):
+        w.add(Sample(0.0, np.zeros(3), (pattern(0, 0), pattern(0, 1)), False))
+    w.add(make_samples(1)[0])
+    with pytest.raises(ValueError, match="strictly increase"):
+        w.add(make_samples(1)[0])
+    with pytest.raises(FileExistsError, match="partial"):
+        EpisodeWriter(tmp_path / "e.mcap", make_meta())
+    with EpisodeReader(w.partial_path) as live:  # a live partial is readable up to the last flush
+        assert not live.complete and len(live) == 0 and live.meta == meta
+    w._flush()
+    with EpisodeReader(w.partial_path) as live:
+        assert len(live) == 1
+    w.close()
+    assert w.path.exists() and not w.partial_path.exists()
+    with pytest.raises(ValueError, match="closed"):
+        w.add(make_samples(2)[1])
+    with pytest.raises(FileExistsError):
+        EpisodeWriter(tmp_path / "e.mcap", make_meta())
+    with pytest.raises(ValueError, match=".mcap"):
+        EpisodeWriter(tmp_path / "e.bag", make_meta())
+
+
+def test_goal_reregistration_in_file(tmp_path):
+    meta = make_meta()
+    new_goal = [0.551, 0.012, 0.029, 0.21]
+    with EpisodeWriter(tmp_path / "e.mcap", meta) as w:
+        for s in make_samples(3):
+            w.add(s)
+        w.set_goal(new_goal)
+    with EpisodeReader(tmp_path / "e.mcap") as r:
+        np.testing.assert_allclose(r.p_goal, new_goal, atol=1e-12)
+        np.testing.assert_allclose(r.delta_p(), ominus(new_goal, r.T_world_tcp, 2), atol=1e-12)
+
+
+def test_golden_file_still_reads():
+    sys.path.insert(0, str(GOLDEN_DIR))
+    try:
+        import make_golden as g
+    finally:
+        sys.path.remove(str(GOLDEN_DIR))
+    path = GOLDEN_DIR / "episode_v1.mcap"
+    assert path.stat().st_size < 20_000
+    with EpisodeReader(path) as r:
+        assert r.meta.episode_id == g.EPISODE_ID and r.meta.object_name == "usb-a" and r.meta.symmetry == 2
+        assert r.meta.image_size == (16, 16) and r.meta.tags == ["golden"] and r.complete
+        assert len(r) == 2
+        np.testing.assert_array_equal(r.T_world_tcp, g.POSES)
+        np.testing.assert_array_equal(r.t_sim, g.T_SIM)
+        assert list(r.contact) == g.CONTACT
+        np.testing.assert_array_equal(r.p_goal, g.P_GOAL)
+        for k in range(2):
+            for cam in range(2):
+                img = r.image(k, cam)
+                assert img.shape == (16, 16, 3)
+                assert np.abs(img.astype(int) - g.pattern(k, cam).astype(int)).mean() < 6
+
+
+# ---------------------------------------------------------------------------- crash safety
+CHILD = textwrap.dedent("""
+    import sys, time
+    import numpy as np
+    sys.path.insert(0, {root!r})
+    from data.episode import EpisodeWriter
+    from data.sample import EpisodeMeta, Sample
+    hz = {hz}
+    meta = EpisodeMeta(object_name="usb-a", symmetry=2, kind="sweep", p_goal=[0.5, 0, 0.03, 0],
+                       T_world_socket=[0.5, 0, 0.02, 0], hz=hz, image_size=(32, 32))
+    img = np.full((32, 32, 3), 128, np.uint8)
+    w = EpisodeWriter({path!r}, meta, flush_every_s=1.0)
+    for i in range(100000):
+        w.add(Sample(t_sim=i / hz, T_world_tcp=np.array([0.5, 0.0, 0.1, 0.0]) + 1e-3 * i,
+                     images=(img, img), contact=False))
+        print(i + 1, flush=True)
+        time.sleep(0.002)
+""")
+
+
+def test_sigkill_loses_at_most_one_second(tmp_path):
+    hz, n_kill = 10.0, 37
+    path = tmp_path / "crash.mcap"
+    proc = subprocess.Popen([sys.executable, "-c", CHILD.format(root=str(ROOT), hz=hz, path=str(path))],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
+    written = 0
+    for line in proc.stdout:
+        written = int(line)
+        if written >= n_kill:
+            proc.send_signal(signal.SIGKILL)
+            break
+    rest = proc.stdout.read()
+    proc.wait(timeout=10)
+    assert proc.returncode == -signal.SIGKILL, proc.stderr.read()
+    written = max([written] + [int(x) for x in rest.split()])  # samples the child reported as added
+    assert (tmp_path / "crash.mcap.partial").exists() and not path.exists()
+    reports = recover(tmp_path)
+    assert len(reports) == 1 and reports[0].action == "recovered", reports
+    kept = reports[0].samples_kept
+    lost = written - kept
+    print(f"SIGKILL after {written} samples at {hz:g} Hz: recovered {kept}, lost {lost} ({lost / hz:.2f} s)")
+    assert kept >= written - hz * 1.0, (written, kept)
+    assert not (tmp_path / "crash.mcap.partial").exists() and path.exists()
+    with EpisodeReader(path) as r:
+        assert r.complete and r.recovered and len(r) == kept
+        np.testing.assert_allclose(r.t_sim, np.arange(kept) / hz)
+        assert r.metadata["episode"]["recovered_samples"] == str(kept)
+        r.image(kept - 1, 1)
+    from mcap.reader import make_reader
+    with open(path, "rb") as f:
+        assert make_reader(f).get_summary().statistics.channel_message_counts
+
+
+def test_recover_truncated_partial_keeps_flushed_chunks(tmp_path):
+    """Deterministic version: a writer 'dies' (its partial is copied) mid-chunk."""
+    meta = make_meta(hz=10.0)
+    w = EpisodeWriter(tmp_path / "live.mcap", meta, flush_every_s=1.0)
+    sizes = {}
+    for s in make_samples(25, hz=10.0):  # flushes after t=1.0 (11 samples) and t=2.0 (21)
+        w.add(s)
+        sizes[w.n_flushed] = w.partial_path.stat().st_size
+    assert w.n_flushed == 21 and sorted(sizes) == [0, 11, 21]
+    data = w.partial_path.read_bytes()
+    w.discard()
+    (tmp_path / "a.mcap.partial").write_bytes(data)
+    torn = (sizes[11] + sizes[21]) // 2  # inside the second chunk
+    (tmp_path / "b.mcap.partial").write_bytes(data[:torn])
+    reps = {r.partial.name: r for r in recover(tmp_path)}
+    assert reps["a.mcap.partial"].samples_kept == 21
+    assert reps["b.mcap.partial"].samples_kept == 11, reps["b.mcap.partial"]
+    with EpisodeReader(tmp_path / "b.mcap") as r:
+        assert len(r) == 11 and r.recovered and r.meta == meta
+
+
+def test_recover_quarantines_garbage_and_skips_live_writer(tmp_path):
+    (tmp_path / "junk.mcap.partial").write_bytes(os.urandom(3000))
+    w = EpisodeWriter(tmp_path / "live.mcap", make_meta())
+    w.add(make_samples(1)[0])
+    reps = {r.partial.name: r for r in recover(tmp_path)}
+    assert reps["junk.mcap.partial"].action == "quarantined"
+    assert "nothing readable" in reps["junk.mcap.partial"].detail
+    assert (tmp_path / "quarantine" / "junk.mcap.partial").exists() and not (tmp_path / "junk.mcap.partial").exists()
+    assert reps["live.mcap.partial"].action == "skipped" and w.partial_path.exists()
+    w.close()
+    assert recover(tmp_path) == []
+    # header-only partial (killed before the first sample): metadata but no sample -> quarantined
+    w2 = EpisodeWriter(tmp_path / "empty.mcap", make_meta())
+    data = w2.partial_path.read_bytes()
+    w2.discard()
+    (tmp_path / "empty.mcap.partial").write_bytes(data)
+    (rep,) = recover(tmp_path)
+    assert rep.action == "quarantined" and "no complete sample" in rep.detail
+    with pytest.raises(ValueError, match="does not exist"):
+        recover(tmp_path / "nope")
+
+
+# ---------------------------------------------------------------------------- index
+def _three_episodes(root: Path):
+    a, _ = write_episode(root / "a.mcap", 6, make_meta(object_name="usb-a", kind="sweep", tags=["day1"]))
+    b, _ = write_episode(root / "sub" / "b.mcap", 4, make_meta(object_name="usb-a", kind="wiggle"))
+    c, _ = write_episode(root / "c.mcap", 5, make_meta(object_name="round-8", kind="sweep", symmetry=0,
+                                                       split="heldout"))
+    return [EpisodeReader(p).meta.episode_id for p in (a, b, c)]
+
+
+def test_index_filters_tags_delete_undo_and_goal_override(tmp_path):
+    ea, eb, ec = _three_episodes(tmp_path)
+    ix = DatasetIndex(tmp_path)
+    rep = ix.last_report
+    assert sorted(rep.added) == ["a.mcap", "c.mcap", "sub/b.mcap"] and rep.episodes == 3
+    assert (tmp_path / "index.sqlite").exists()
+    assert ix._db.execute("PRAGMA journal_mode").fetchone()[0] == "wal"
+    assert {r.episode_id for r in ix.episodes(object="usb-a")} == {ea, eb}
+    assert [r.episode_id for r in ix.episodes(kind="wiggle")] == [eb]
+    assert [r.episode_id for r in ix.episodes(split="heldout")] == [ec]
+    assert [r.episode_id for r in ix.episodes(tag="day1")] == [ea]
+    assert ix.get(eb).samples == 4 and ix.summary()["by_kind"] == {"sweep": 11, "wiggle": 4}
+    # tags
+    ix.tag([eb, ec], "good")
+    assert {r.episode_id for r in ix.episodes(tag="good")} == {eb, ec}
+    assert [r.episode_id for r in ix.episodes(tag=["good", "day1"])] == []
+    ix.untag(ec, "good")
+    ix.untag(ea, "day1")  # a file tag: stays removed across refresh
+    ix.refresh()
+    assert [r.episode_id for r in ix.episodes(tag="good")] == [eb] and ix.episodes(tag="day1") == []
+    with pytest.raises(ValueError, match="unknown episode id"):
+        ix.tag("f" * 32, "x")
+    # soft delete / undo
+    ix.delete(eb)
+    assert not (tmp_path / "sub" / "b.mcap").exists() and (tmp_path / ".trash" / "sub" / "b.mcap").exists()
+    assert eb not in {r.episode_id for r in ix.episodes()}
+    assert ix.refresh().removed == [] and len(ix) == 2
+    assert [r.episode_id for r in ix.episodes(deleted_only=True)] == [eb]
+    assert ix.undo() == [eb]
+    assert (tmp_path / "sub" / "b.mcap").exists() and len(ix) == 3 and ix.refresh().unchanged == 3
+    # goal override relabels without touching files
+    g = ix.get(ea).p_goal_file + np.array([0.01, -0.005, 0.002, 0.1])
+    before = DeltaPoseDataset(tmp_path, filter={"object": "usb-a", "kind": "sweep"}).delta_p_array()
+    ix.set_goal(ea, g, note="re-registered")
+    with ix.reader(ea) as r:
+        np.testing.assert_allclose(r.p_goal, g)
+        after = DeltaPoseDataset(tmp_path, filter={"object": "usb-a", "kind": "sweep"}).delta_p_array()
+        np.testing.assert_allclose(after, ominus(g, r.T_world_tcp, 2).astype(np.float32), atol=1e-7)
+    assert not np.allclose(before, after)
+    ix.clear_goal(ea)
+    np.testing.assert_allclose(ix.get(ea).p_goal, ix.get(ea).p_goal_file)
+    # removed and moved files
+    (tmp_path / "c.mcap").unlink()
+    os.replace(tmp_path / "a.mcap", tmp_path / "sub" / "a2.mcap")
+    rep = ix.refresh()
+    assert rep.removed == ["c.mcap"] and rep.moved == ["sub/a2.mcap"] and len(ix) == 2
+    assert ix.get(ea).tags == []  # the untag survived the move
+    ix.close()
+
+
+def test_index_bad_paths(tmp_path):
+    with pytest.raises(ValueError, match="does not exist"):
+        DatasetIndex(tmp_path / "missing")
+    (tmp_path / "f.txt").write_text("x")
+    with pytest.raises(ValueError, match="is a file"):
+        DatasetIndex(tmp_path / "f.txt")
+    (tmp_path / "empty").mkdir()
+    with DatasetIndex(tmp_path / "empty") as ix:
+        assert ix.last_report.empty and "empty" in str(ix.last_report) and ix.episodes() == []
+    (tmp_path / "empty" / "bad.mcap").write_bytes(b"not an mcap")
+    with DatasetIndex(tmp_path / "empty") as ix:
+        assert "bad.mcap: unreadable" in ix.last_report.problems[0]
+
+
+# ---------------------------------------------------------------------------- dataset
+def test_dataset_items_and_labels(tmp_path):
+    _three_episodes(tmp_path)
+    ds = DeltaPoseDataset(tmp_path)
+    assert len(ds) == 15 and len(ds.episodes) == 3
+    item = ds[0]
+    assert set(item) == {"images", "delta_p", "contact", "kind"}
+    assert item["images"].dtype == torch.uint8 and item["images"].shape == (2, 3, H, W)
+    assert item["delta_p"].dtype == torch.float32 and item["delta_p"].shape == (4,)
+    assert isinstance(item["contact"], bool) and item["kind"] in ("sweep", "wiggle")
+    labels = ds.delta_p_array()
+    assert labels.shape == (15, 4) and labels.dtype == np.float32
+    for k, row in enumerate(ds.episodes):
+        with EpisodeReader(row.path) as r:
+            sel = ds.episode_of == k
+            np.testing.assert_allclose(labels[sel], ominus(row.p_goal, r.T_world_tcp, row.symmetry), atol=1e-6)
+            i = int(np.flatnonzero(sel)[1])
+            np.testing.assert_array_equal(ds[i]["images"].numpy().transpose(0, 2, 3, 1), np.stack(r[1].images))
+            assert ds[i]["contact"] == bool(r.contact[1]) and ds[i]["kind"] == row.kind
+    round_rows = ds.episode_of == [i for i, r in enumerate(ds.episodes) if r.symmetry == 0][0]
+    assert np.all(labels[round_rows, 3] == 0)  # round: no yaw label
+    # filters, resize, preload
+    assert len(DeltaPoseDataset(tmp_path, filter={"kind": "wiggle"})) == 4
+    assert len(DeltaPoseDataset(tmp_path, filter=lambda r: r.object == "round-8")) == 5
+    small = DeltaPoseDataset(tmp_path, image_size=16)
+    assert small[3]["images"].shape == (2, 3, 16, 16)
+    pre = DeltaPoseDataset(tmp_path, preload=True)
+    assert pre.preloaded and torch.equal(pre[7]["images"], ds[7]["images"])
+
+
+def test_dataset_pickles_and_works_with_workers(tmp_path):
+    _three_episodes(tmp_path)
+    ds = DeltaPoseDataset(tmp_path)
+    ds[0]  # opens a mapping
+    ds2 = pickle.loads(pickle.dumps(ds))
+    assert torch.equal(ds2[0]["images"], ds[0]["images"])
+    loader = torch.utils.data.DataLoader(ds, batch_size=4, num_workers=2, shuffle=False)
+    batches = list(loader)
+    assert sum(b["images"].shape[0] for b in batches) == 15
+    assert torch.allclose(torch.cat([b["delta_p"] for b in batches]), torch.from_numpy(ds.delta_p_array()))
+
+
+# ---------------------------------------------------------------------------- stats
+STATS_KEYS = {"episodes", "samples", "by_kind", "delta_p_min", "delta_p_max", "integrity_ok", "problems"}
+
+
+def test_stats_ok(tmp_path):
+    _three_episodes(tmp_path)
+    st = dataset_stats(tmp_path)
+    assert STATS_KEYS <= set(st)
+    assert st["integrity_ok"], st["problems"]
+    assert st["episodes"] == 3 and st["samples"] == 15 and st["by_kind"] == {"sweep": 11, "wiggle": 4}
+    assert len(st["delta_p_min"]) == 4 and all(a <= b for a, b in zip(st["delta_p_min"], st["delta_p_max"]))
+    assert max(abs(v) for v in st["delta_p_max"][:2]) > 5  # mm, not m
+    assert all(abs(d["rate_hz"] - 10.0) < 1e-6 for d in st["episode_details"])
+    json.dumps(st)
+
+
+def test_stats_catches_broken_files(tmp_path):
+    meta = make_meta(hz=10.0)
+    write_raw_episode(tmp_path / "decreasing.mcap", meta, [0.0, 0.1, 0.2, 0.15, 0.3])
+    write_raw_episode(tmp_path / "mismatch.mcap", make_meta(hz=10.0), [0.0, 0.1, 0.2, 0.3], drop_image_b={2})
+    write_raw_episode(tmp_path / "rate.mcap", make_meta(hz=15.0), [0.0, 0.1, 0.2, 0.3])
+    write_raw_episode(tmp_path / "size.mcap", make_meta(hz=10.0, image_size=(24, 24)), [0.0, 0.1, 0.2])
+    (tmp_path / "x.mcap.partial").write_bytes(b"\x89MCAP0\r\n")
+    st = dataset_stats(tmp_path)
+    assert not st["integrity_ok"]
+    probs = "\n".join(st["problems"])
+    assert "decreasing.mcap: /wrist_a/image timestamps do not strictly increase" in probs
+    assert "mismatch.mcap: channel message counts differ" in probs
+    assert "rate.mcap: capture rate 10.00 Hz is outside" in probs
+    assert "size.mcap: sample 0 cam 0: image is 32x32, meta.image_size says 24x24" in probs
+    assert "x.mcap.partial: partial file present" in probs
+    ok = [d["path"] for d in st["episode_details"] if d["ok"]]
+    assert ok == []
+
+
+# ---------------------------------------------------------------------------- rerun
+def test_rerun_export(tmp_path):
+    from data.rerun_export import export_rerun
+
+    data = tmp_path / "data"
+    data.mkdir()
+    _three_episodes(data)
+    out = export_rerun(data, tmp_path / "out" / "ds.rrd")
+    assert out.exists() and out.stat().st_size > 5000
+    assert not (tmp_path / "out" / "ds.rrd.tmp").exists()
+    from rerun.chunk import RrdReader
+    summary = RrdReader(out).store().summary()
+    for needle in ("wrist_a rows=6", "wrist_b rows=6", "world/tcp rows=6", "delta_p/dx_mm rows=6",
+                   "Transform3D:translation", "EncodedImage:blob", "sim_time"):
+        assert needle in summary, needle
+
+
+def test_reader_accepts_compressed_chunks(tmp_path):
+    """Files re-chunked by other tools (zstd) still read, images included."""
+    from mcap.reader import make_reader
+    from mcap.writer import CompressionType, Writer
+
+    src, samples = write_episode(tmp_path / "src.mcap", 8)
+    dst = tmp_path / "zstd.mcap"
+    with open(src, "rb") as f, open(dst, "wb") as g:
+        rd = make_reader(f)
+        summ = rd.get_summary()
+        w = Writer(g, compression=CompressionType.ZSTD, chunk_size=3000)
+        w.start()
+        for m in rd.iter_metadata():
+            w.add_metadata(m.name, m.metadata)
+        for sc in summ.schemas.values():
+            w.register_schema(sc.name, sc.encoding, sc.data)
+        for ch in summ.channels.values():
+            w.register_channel(ch.topic, ch.message_encoding, ch.schema_id, ch.metadata)
+        for _s, _c, m in rd.iter_messages(log_time_order=False):
+            w.add_message(m.channel_id, m.log_time, m.data, m.publish_time, m.sequence)
+        w.finish()
+    with EpisodeReader(src) as a, EpisodeReader(dst) as b:
+        assert len(b) == 8 and b.table.chunks.shape[0] > 1
+        np.testing.assert_array_equal(a.T_world_tcp, b.T_world_tcp)
+        for i in (0, 5, 7):
+            assert a.jpeg(i, 1) == b.jpeg(i, 1)
+    with DatasetIndex(tmp_path) as ix:  # same episode_id twice: the copy is reported, not indexed
+        assert "duplicate episode_id" in " ".join(ix.last_report.problems) and len(ix) == 1
+    src.unlink()
+    ds = DeltaPoseDataset(tmp_path)
+    assert len(ds) == 8 and ds.episodes[0].relpath == "zstd.mcap" and ds[7]["images"].shape == (2, 3, H, W)

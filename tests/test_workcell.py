@@ -1,0 +1,160 @@
+"""The workcell with real MuJoCo and pinocchio: kinematics, IK, insertion, collisions,
+divergence recovery, camera visibility and seeded randomisation."""
+import math
+
+import mujoco
+import numpy as np
+import pytest
+
+from sim import panda
+from sim.guided import guided_insertion
+from sim.objects import parse_object, resolve_object
+from sim.regions import SweepBox
+from sim.scene import WorkcellConfig
+from sim.workcell import SimulationDiverged, Workcell
+
+
+@pytest.fixture(scope="module")
+def wc_rect():
+    return Workcell(resolve_object("rectangle"))
+
+
+def test_pinocchio_matches_mujoco_1000_configs(wc_rect):
+    wc = wc_rect
+    rng = np.random.default_rng(0)
+    m, d = wc.model, mujoco.MjData(wc.model)
+    worst_pos = worst_rot = 0.0
+    for _ in range(1000):
+        q = rng.uniform(panda.Q_LOWER, panda.Q_UPPER)
+        d.qpos[wc.ids.arm_qadr] = q
+        mujoco.mj_kinematics(m, d)
+        M = wc.kin.fk(q)
+        worst_pos = max(worst_pos, np.linalg.norm(M.translation - d.xpos[wc.ids.tcp_body]))
+        R_mj = d.xmat[wc.ids.tcp_body].reshape(3, 3)
+        worst_rot = max(worst_rot, np.linalg.norm(mujoco_log(R_mj.T @ M.rotation)))
+    assert worst_pos < 1e-4, f"TCP position disagrees by {worst_pos * 1000:.4f} mm"
+    assert worst_rot < 1e-4
+
+
+def mujoco_log(R):
+    c = np.clip((np.trace(R) - 1) / 2, -1, 1)
+    return np.array([math.acos(c)])
+
+
+def test_ik_reaches_workspace_with_limits(wc_rect):
+    rng = np.random.default_rng(1)
+    box = SweepBox()
+    for _ in range(100):
+        goal = np.array([rng.uniform(0.45, 0.65), rng.uniform(-0.15, 0.15), 0.008, rng.uniform(-1.57, 1.57)])
+        p = box.sample(goal, rng)
+        res = wc_rect.kin.solve(p, panda.Q_NOMINAL)
+        assert res.ok, (p, res)
+        assert np.all(res.q >= panda.Q_LOWER - 1e-9) and np.all(res.q <= panda.Q_UPPER + 1e-9)
+        assert np.allclose(wc_rect.kin.fk_pose4(res.q), p, atol=1e-4)
+
+
+def test_measured_pose_follows_motion(wc_rect):
+    wc = wc_rect
+    wc.set_socket_pose([0.55, 0.0, 0.02, 0.0])
+    g = wc.goal_true()
+    wc.teleport(g + [0.04, -0.03, 0.08, 0.3])
+    res = wc.move_to(g + [0.0, 0.0, 0.03, 0.0], timeout_s=3.0)
+    assert res.reached
+    assert np.allclose(wc.tcp_pose(), g + [0, 0, 0.03, 0], atol=[1e-3, 1e-3, 1e-3, 0.01])
+
+
+@pytest.mark.parametrize("name", ["rectangle", "round-1", "key", "ethernet", "type-c", "automate-00417"])
+def test_guided_insertion_succeeds(name):
+    wc = Workcell(resolve_object(name))
+    for seed in range(2):
+        rng = np.random.default_rng(seed)
+        wc.randomize(rng)
+        r = guided_insertion(wc, rng)
+        assert r.inserted, (name, seed, r)
+        assert r.depth_mm > 0.8 * wc.spec.socket.depth_mm
+        assert r.divergences == 0
+
+
+def _cross_and_slot():
+    cross = resolve_object("automate-00417")   # arms 16 x 5 mm
+    slot = parse_object(cross.source.replace(
+        'profile = { kind = "union", parts = [{ kind = "rect", w_mm = 16, h_mm = 5 }, { kind = "rect", w_mm = 5, h_mm = 16 }] }',
+        'profile = { kind = "rect", w_mm = 16, h_mm = 5 }').replace("symmetry = 4", "symmetry = 2")
+        .replace('name = "automate-00417"', 'name = "slot"'))
+    return cross, slot
+
+
+def test_collision_is_real_cross_does_not_enter_slot():
+    cross, slot = _cross_and_slot()
+    assert slot.plug.profile.kind == "rect"
+    wc = Workcell(cross, socket_spec=slot)
+    for seed in range(2):
+        rng = np.random.default_rng(seed)
+        wc.randomize(rng)
+        r = guided_insertion(wc, rng)
+        assert not r.inserted and r.depth_mm < 2.0, r
+
+
+def test_oversized_plug_jams_at_the_mouth():
+    wc = Workcell(resolve_object("round-1"), WorkcellConfig(clearance_mm=-0.1))
+    rng = np.random.default_rng(0)
+    wc.randomize(rng)
+    r = guided_insertion(wc, rng)
+    assert not r.inserted and r.depth_mm < 2.0
+
+
+def test_tight_fit_inserts_at_0p2mm():
+    for name in ["usb-2", "round-peg-10"]:
+        wc = Workcell(resolve_object(name), WorkcellConfig(clearance_mm=0.2))
+        rng = np.random.default_rng(4)
+        wc.randomize(rng)
+        assert guided_insertion(wc, rng).inserted
+
+
+def test_divergence_is_detected_and_recovered_not_silent(wc_rect):
+    wc = wc_rect
+    wc.set_socket_pose([0.55, 0.0, 0.02, 0.0])
+    wc.teleport(wc.goal_true() + [0, 0, 0.05, 0])
+    wc.step(wc.tcp_pose())
+    before = wc.tcp_pose()
+    n0 = len(wc.divergences)
+    wc.data.qvel[3] = np.nan           # a blow-up
+    wc.step(before)
+    assert len(wc.divergences) == n0 + 1
+    assert "non-finite" in wc.divergences[-1].reason
+    assert np.all(np.isfinite(wc.data.qpos))
+    assert np.allclose(wc.tcp_pose()[:3], before[:3], atol=2e-3)
+    with pytest.raises(SimulationDiverged):
+        for _ in range(5):
+            wc.data.qvel[3] = 1e9
+            wc.step(before)
+    wc.divergences.clear()
+
+
+def test_socket_visible_from_whole_sweep_box():
+    """Segmentation render: from box corners and random poses, >= 1 view sees the socket."""
+    box = SweepBox()
+    for name in ["rectangle", "stick", "doughnut"]:
+        wc = Workcell(resolve_object(name))
+        rng = np.random.default_rng(3)
+        for trial in range(3):
+            wc.randomize(rng)
+            g = wc.goal_true()
+            poses = [g + np.array([sx * box.xy_m, sy * box.xy_m, z, sa * box.yaw_rad])
+                     for sx in (-1, 1) for sy in (-1, 1) for z in (box.z_lo_m, box.z_hi_m) for sa in (-1, 1)]
+            poses += [box.sample(g, rng) for _ in range(10)]
+            for p in poses:
+                wc.teleport(p)
+                a, b = wc.socket_pixels()
+                assert max(a, b) >= 20, (name, p - g, a, b)
+
+
+def test_randomisation_is_seeded():
+    a = Workcell(resolve_object("hdmi"))
+    b = Workcell(resolve_object("hdmi"))
+    ia = a.randomize(np.random.default_rng(5))
+    ib = b.randomize(np.random.default_rng(5))
+    assert ia == ib
+    assert np.array_equal(a.render()[0], b.render()[0])
+    ic = b.randomize(np.random.default_rng(6))
+    assert ic["socket_pose"] != ia["socket_pose"]
