@@ -40,6 +40,7 @@ class CollectConfig:
     shuffle_every: int = 8             # sweep targets between distractor reshuffles
     jpeg_quality: int = 90
     sweep_speed: float = 0.15          # m/s between sweep targets
+    sweep_ctrl_dt: float = 0.02        # s; free space needs no 100 Hz command updates
     wiggle_speed: float = 0.05         # m/s for the scripted wiggle operator
     clear_margin_m: float = 0.006      # sweep keep-out around the socket and distractors
     tags: list[str] = field(default_factory=list)
@@ -128,12 +129,22 @@ class Collector:
             self.close()
         return True
 
-    def step(self, target: np.ndarray, *, max_lin_speed: float | None = None) -> bool:
-        """One control tick towards target; capture if a frame is due. True if captured."""
-        info = self.wc.step(target, max_lin_speed=max_lin_speed)
-        if self.capture_due():
-            return self.capture(info.contact)
-        return False
+    def step(self, target: np.ndarray, *, max_lin_speed: float | None = None,
+             ctrl_dt: float | None = None) -> bool:
+        """One control tick towards target; capture if a frame is due. True if captured.
+
+        A tick that would overshoot the next capture time is shortened to end on it (to
+        the physics step), so frames sit on the nominal grid within one 2 ms step."""
+        captured = False
+        if self.capture_due():      # a frame due now is taken before moving on
+            captured = self.capture(self.wc.in_contact())
+        dt = self.wc.cfg.ctrl_dt if ctrl_dt is None else ctrl_dt
+        rem = self.t_next - float(self.wc.data.time)
+        ts = float(self.wc.model.opt.timestep)
+        if 0.0 < rem < dt - 1e-9:
+            dt = max(ts, math.ceil(rem / ts - 1e-6) * ts)
+        self.wc.step(target, max_lin_speed=max_lin_speed, ctrl_dt=dt)
+        return captured
 
     def resync(self) -> None:
         """Restart the capture clock now (after a teleport / reset between episodes)."""
@@ -218,7 +229,7 @@ def collect_sweep(wc: Workcell, out_dir: str | Path, n_samples: int, goal: GoalR
     wc.teleport(draw_free())
     col.resync()
     targets = 0
-    stalls = 0
+    no_path = 0
     try:
         while col.samples < n_samples:
             if cancel is not None and cancel.is_set():
@@ -230,21 +241,28 @@ def collect_sweep(wc: Workcell, out_dir: str | Path, n_samples: int, goal: GoalR
                     if fs.free(wc.tcp_pose()):
                         break
             target = draw_free()
-            path = sweep_waypoints(fs, wc.tcp_pose(), target, z_safe)
+            here = wc.tcp_pose()
+            path = sweep_waypoints(fs, here, target, z_safe)
             if path is None:
-                continue
+                no_path += 1
+                if no_path < 20:
+                    continue
+                # Boxed in (a reshuffle dropped a distractor next to the plug): straight up
+                # is always clear, and from there every target is reachable.
+                up = here.copy()
+                up[2] = max(z_safe, here[2])
+                path = [up]
+            no_path = 0
             targets += 1
             for wp in path:
                 t0 = wc.data.time
                 while col.samples < n_samples and wc.data.time - t0 < 4.0:
-                    col.step(wp, max_lin_speed=cfg.sweep_speed)
+                    col.step(wp, max_lin_speed=cfg.sweep_speed, ctrl_dt=cfg.sweep_ctrl_dt)
                     e = wp - wc.p_cmd
                     if np.linalg.norm(e[:3]) < 1e-4 and abs(e[3]) < 1e-3:
                         break
                 if progress is not None:
                     progress(col.samples, n_samples, {"targets": targets})
-            if col.rejected > stalls + 50:
-                stalls = col.rejected
     except Cancelled:
         pass
     finally:
@@ -267,11 +285,15 @@ def scripted_wiggle(goal: np.ndarray, top_z: float, depth: float, rng: np.random
     region = region or WiggleRegion()
     g = np.asarray(goal, dtype=float)
     while True:
-        r = region.xy_m * 0.9 * rng.uniform(0, 1) ** 2
+        # A third of the gestures aim (nearly) at the hole and go in; the rest rub around it.
+        near = rng.uniform() < 0.35
+        r = (0.0005 if near else region.xy_m * 0.9) * rng.uniform(0, 1) ** 2
         a = rng.uniform(-math.pi, math.pi)
         off = np.array([r * math.cos(a), r * math.sin(a)])
-        yaw = rng.normal(0.0, region.yaw_rad / 2.5)
-        z = top_z - rng.uniform(-0.3, 1.1) * depth          # above the top .. below the floor
+        yaw = rng.normal(0.0, math.radians(0.5) if near else region.yaw_rad / 2.5)
+        # Mostly pressing down (on the top face, on the chamfer, or to the hole floor);
+        # now and then lifting clear so the plug comes out and is pushed in again.
+        z = top_z + rng.uniform(0.001, 0.004) if rng.uniform() < 0.15 else top_z - rng.uniform(0.1, 1.2) * depth
         n = int(rng.uniform(0.2, 1.0) / 0.01)
         f = rng.uniform(3, 8)
         ph = rng.uniform(0, 2 * math.pi, size=3)

@@ -18,6 +18,10 @@ from sim import panda
 from sim.pose import rot_z
 
 
+_I6 = np.eye(6)
+_I7 = np.eye(7)
+
+
 @dataclass
 class IKResult:
     q: np.ndarray          # (7,) joint angles (rad)
@@ -94,11 +98,11 @@ class PandaKinematics:
                 break
             J = pin.computeFrameJacobian(model, data, q, fid, pin.LOCAL_WORLD_ALIGNED)[:, :7]
             e = np.concatenate([ep, er])
-            JJt = J @ J.T + lam2 * np.eye(6)
-            dq = J.T @ np.linalg.solve(JJt, e)
+            # One factorisation gives both (J J^T + l^2 I)^-1 e and (...)^-1 J.
+            A = np.linalg.solve(J @ J.T + lam2 * _I6, np.column_stack([e, J]))
+            dq = J.T @ A[:, 0]
             # Null-space posture term: moves the elbow, not the TCP.
-            Jpinv = J.T @ np.linalg.inv(JJt)
-            N = np.eye(7) - Jpinv @ J
+            N = _I7 - J.T @ A[:, 1:]
             dq += N @ (posture_gain * (panda.Q_NOMINAL - q[:7]))
             q[:7] = np.clip(q[:7] + dq, self.lower, self.upper)
         ok = e_pos < max(tol_pos * 10, 1e-4) and e_rot < max(tol_rot * 10, 1e-3)

@@ -18,6 +18,8 @@ N_DISTRACTOR_SLOTS = 8
 CAMERA_NAMES = ("wrist_a", "wrist_b")
 #: Geom group of the socket, plug and distractors in segmentation / visibility checks.
 SOCKET_GROUP = 1
+#: The plug counts as touching something within this distance (m); see the plug class.
+TOUCH_MARGIN_M = 0.0003
 
 
 @dataclass
@@ -123,7 +125,10 @@ def build_mjcf(spec: ObjectSpec, cfg: WorkcellConfig, seed: int = 0, *, arm_only
 <default>
   {panda.panda_defaults_xml()}
   <default class="plug">
-    <geom group="{SOCKET_GROUP}" contype="1" conaffinity="1" condim="3" mass="0" density="0"/>
+    <!-- margin = gap: contacts within 0.3 mm are reported (the "touching" flag of the
+         data) but enforced only on penetration, so the physics is that of margin 0. -->
+    <geom group="{SOCKET_GROUP}" contype="1" conaffinity="1" condim="3" mass="0" density="0"
+          margin="{TOUCH_MARGIN_M}" gap="{TOUCH_MARGIN_M}"/>
   </default>
   <default class="socket">
     <geom group="{SOCKET_GROUP}" contype="1" conaffinity="1" condim="3"/>

@@ -19,6 +19,7 @@ from sim.geometry import hole_polygon
 from sim.kinematics import PandaKinematics
 from sim.objects import ObjectSpec
 from sim.pose import wrap_angle
+from sim.render import DualViewRenderer
 from sim.scene import (CAMERA_NAMES, N_DISTRACTOR_SLOTS, WorkcellConfig, build_mjcf,
                        effective_spec)
 
@@ -117,7 +118,7 @@ class Workcell:
         self.divergences: list[DivergenceEvent] = []
         self._good_state: np.ndarray | None = None
         self._state_spec = mujoco.mjtState.mjSTATE_INTEGRATION
-        self._renderer: mujoco.Renderer | None = None
+        self._renderer: DualViewRenderer | None = None
         self._seg_renderer: mujoco.Renderer | None = None
         self.n_distractors = 0
         self._base_appearance()
@@ -183,14 +184,17 @@ class Workcell:
             g1, g2 = c.geom1, c.geom2
             if self._is_robot[g1] == self._is_robot[g2]:
                 continue
-            mujoco.mj_contactForce(m, d, i, f6)
+            f6[:] = 0.0
+            if c.exclude == 0:       # in-gap contacts (touching, not pressing) carry no force
+                mujoco.mj_contactForce(m, d, i, f6)
             a, b = (g1, g2) if self._is_robot[g1] else (g2, g1)
             out.append((mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, a) or str(a),
                         mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, b) or str(b), float(f6[0])))
         return out
 
     def in_contact(self) -> bool:
-        """True when the plug (or a finger) touches anything outside the robot."""
+        """True when the plug (or a finger) touches anything outside the robot: the plug
+        within TOUCH_MARGIN_M (0.3 mm) of it, or a finger penetrating it."""
         d = self.data
         if d.ncon == 0:
             return False
@@ -330,15 +334,18 @@ class Workcell:
                 return f"non-finite or huge {what} (MuJoCo reset the state)"
         return None
 
-    def step(self, p_target: np.ndarray, *, max_lin_speed: float | None = None) -> StepInfo:
+    def step(self, p_target: np.ndarray, *, max_lin_speed: float | None = None,
+             ctrl_dt: float | None = None) -> StepInfo:
         """One control tick: move the command towards p_target at bounded speed, IK, servo.
 
+        ctrl_dt overrides the tick length (free-space sweeps use a coarser one).
         Compliance: the commanded tip never runs more than cfg.max_push_m below the
         measured tip, so pushing into a surface saturates at a bounded force instead of
         winding up. Yaw targets are continuous (not wrapped) angles.
         """
         cfg = self.cfg
-        dt = cfg.ctrl_dt
+        dt = cfg.ctrl_dt if ctrl_dt is None else ctrl_dt
+        n_sub = self.n_sub if ctrl_dt is None else max(1, int(round(dt / self.model.opt.timestep)))
         v = cfg.max_lin_speed if max_lin_speed is None else max_lin_speed
         p_meas = self.tcp_pose()
         d = np.asarray(p_target, dtype=float) - self.p_cmd
@@ -355,7 +362,7 @@ class Workcell:
         qdot_ref = (res.q - self.q_cmd) / dt
         self.q_cmd = res.q
         self.data.ctrl[:7] = res.q + cfg.kv_ratio * qdot_ref
-        mujoco.mj_step(self.model, self.data, nstep=self.n_sub)
+        mujoco.mj_step(self.model, self.data, nstep=n_sub)
         reason = self._diverged()
         if reason is not None:
             self._recover(reason)
@@ -413,23 +420,17 @@ class Workcell:
         opt.geomgroup[4] = 0   # hand collision box
         return opt
 
-    def renderer(self, size: int | None = None) -> mujoco.Renderer:
+    def renderer(self, size: int | None = None) -> DualViewRenderer:
         s = size or self.cfg.image_size
-        if self._renderer is None or self._renderer.width != s:
+        if self._renderer is None or self._renderer.size != s:
             if self._renderer is not None:
                 self._renderer.close()
-            self._renderer = mujoco.Renderer(self.model, height=s, width=s)
-            self._opt = self._scene_option()
+            self._renderer = DualViewRenderer(self.model, s, CAMERA_NAMES, self._scene_option())
         return self._renderer
 
     def render(self, size: int | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Both wrist views, RGB uint8 (H, W, 3) each, cam 0 = wrist_a, cam 1 = wrist_b."""
-        r = self.renderer(size)
-        out = []
-        for cam in CAMERA_NAMES:
-            r.update_scene(self.data, camera=cam, scene_option=self._opt)
-            out.append(r.render().copy())
-        return out[0], out[1]
+        return self.renderer(size).render(self.data)
 
     def socket_pixels(self, size: int | None = None) -> tuple[int, int]:
         """Number of pixels showing the socket in each wrist view (segmentation render)."""

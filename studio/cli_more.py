@@ -8,15 +8,23 @@ from pathlib import Path
 
 
 def _progress_bar(total: int, desc: str):
+    """A tqdm bar on a terminal; plain `progress DONE/TOTAL` lines (2 Hz) when piped, so
+    logs and supervising scripts can follow a long job."""
     from tqdm import tqdm
 
+    tty = sys.stderr.isatty()
     bar = tqdm(total=total, desc=desc, unit="sample", file=sys.stderr, dynamic_ncols=True,
-               mininterval=0.5 if sys.stderr.isatty() else 5.0)
+               disable=not tty)
+    last = [0.0]
 
     def cb(done, tot, info):
-        bar.n = done
-        bar.set_postfix(info, refresh=False)
-        bar.refresh()
+        if tty:
+            bar.n = done
+            bar.set_postfix(info, refresh=False)
+            bar.refresh()
+        elif time.monotonic() - last[0] >= 0.5 or done >= tot:
+            last[0] = time.monotonic()
+            print(f"progress {done}/{tot} {desc}", file=sys.stderr, flush=True)
 
     return bar, cb
 

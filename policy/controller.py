@@ -1,0 +1,138 @@
+"""Coarse-to-fine insertion controller (SPEC §6, paper Algorithm 1) and its baselines.
+
+Pure functions, no simulator: one call = one controller iteration. The caller observes,
+asks the policy (or :func:`oracle_delta`) for Δp, calls :func:`c2f_step` and executes the
+returned waypoint, then measures the new pose; the step/time limit (``C2FParams.max_steps``,
+``max_time_s``) and the success test belong to that loop, which records the returned phase
+of every iteration.
+
+Each iteration, with ``g = p ⊕ Δp`` (:func:`sim.pose.oplus`: Δp is in the current TCP yaw
+frame, g in the world frame)::
+
+    phase 1 (coarse)  if ‖Δxy‖ > xy_coarse_m or |Δψ| > yaw_coarse_rad or Δz > z_miss_m:
+                      p_next = (g_x, g_y, g_z + H_m, g_ψ)
+    phase 2 (fine z)  elif g_z + fine_z_gate_m < p_z:
+                      p_next = (g_x, g_y, p_z - dz_m, g_ψ)
+    phase 3 (contact) else:
+                      p_next = (g_x + u_x, g_y + u_y, p_z - dz_m, g_ψ),  u ~ U(-noise_m, noise_m)
+
+Resolved ambiguities (the paper leaves these open):
+
+- Sign of Δz: ``Δz = g_z - p_z`` (SPEC §1). ``Δz > z_miss_m`` therefore means the tip is
+  more than 1 cm *below* the goal — it missed the hole (beside the socket), so it backs up to
+  H above the goal and realigns. Phase 2's test ``g_z + 1 cm < p_z`` is ``Δz < -1 cm``: the
+  tip is more than 1 cm above the goal. Phase 3 covers ``-1 cm ≤ Δz ≤ 1 cm``.
+- ``p_z`` (and every component of ``p``) is the *measured* TCP pose (plug tip), never the
+  last commanded one: with a compliant arm in contact they differ by millimetres, and the
+  phase-2/3 descent is relative to where the tip really is. The policy's Δp is relative to
+  the measured pose too (labels are made from measured poses).
+- The phase-3 perturbation: the paper writes one symbol "noise" for x and y; we draw x and
+  y *independently* (``noise_shared_xy=False``, default), so the wiggle explores a square
+  rather than a diagonal line. The draw is in the world frame, uniform in
+  ``[-noise_m, noise_m]``; ``noise_shared_xy=True`` gives the literal reading.
+- Yaw: Δψ comes wrapped into (−π/n, π/n] (the policy is trained on wrapped labels), so
+  ``g_ψ = p_ψ + Δψ`` is the smallest rotation to an equivalent goal yaw. ``g_ψ`` is *not*
+  wrapped again, so commanded yaw stays continuous with the current one (no 2π jumps for
+  the IK); ``|Δψ|`` in the phase-1 test is the magnitude of that wrapped value.
+- Phase 2/3 descend by ``dz_m`` from the measured z and are not clamped at g_z: in phase 3
+  pushing below the estimated goal is the intended downward pressure (the arm is compliant).
+  ``max_push_below_goal_m`` (None = paper behaviour) optionally bounds the commanded z to
+  ``g_z - max_push_below_goal_m``.
+- Phase 1 targets ``g_z + H``, i.e. H above the *estimated goal* (the mated tip pose),
+  not above the socket top.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from sim.pose import ominus, oplus, wrap_angle
+
+PHASE_COARSE = 1
+PHASE_FINE = 2
+PHASE_CONTACT = 3
+PHASE_NAMES = {PHASE_COARSE: "coarse", PHASE_FINE: "fine", PHASE_CONTACT: "contact"}
+
+
+@dataclass
+class C2FParams:
+    """Thresholds of Algorithm 1 (SI units: m, rad, s). Defaults are the paper's.
+
+    xy_coarse_m: ‖Δxy‖ above this → phase 1 (2 cm).
+    yaw_coarse_rad: |Δψ| above this → phase 1 (20°).
+    z_miss_m: Δz above this (tip below goal) → phase 1 (1 cm).
+    H_m: safety height above the estimated goal in phase 1 (6 cm).
+    dz_m: descent per iteration in phases 2 and 3 (5 mm).
+    fine_z_gate_m: phase 2 while the tip is more than this above g_z (1 cm).
+    noise_m: half-width of the uniform phase-3 perturbation (3 mm).
+    noise_shared_xy: one draw for x and y (literal paper) instead of two independent ones.
+    max_push_below_goal_m: optional floor on commanded z, relative to g_z (None = none).
+    max_steps / max_time_s: limits for the calling loop (not used by c2f_step itself).
+    """
+
+    xy_coarse_m: float = 0.02
+    yaw_coarse_rad: float = math.radians(20.0)
+    z_miss_m: float = 0.01
+    H_m: float = 0.06
+    dz_m: float = 0.005
+    fine_z_gate_m: float = 0.01
+    noise_m: float = 0.003
+    noise_shared_xy: bool = False
+    max_push_below_goal_m: float | None = None
+    max_steps: int = 60
+    max_time_s: float = 60.0
+
+
+def c2f_step(p, delta_p, params: C2FParams, rng: np.random.Generator) -> tuple[np.ndarray, int]:
+    """One coarse-to-fine iteration.
+
+    Args:
+        p: (4,) measured TCP pose (x, y, z, ψ), world frame, m / rad.
+        delta_p: (4,) predicted Δp = p_goal ⊖ p in p's yaw frame, m / rad.
+        params: thresholds.
+        rng: numpy Generator for the phase-3 perturbation (only drawn from in phase 3).
+    Returns:
+        (p_next (4,) float64 world-frame waypoint, phase 1 | 2 | 3).
+    """
+    p = np.asarray(p, dtype=np.float64).reshape(4)
+    d = np.asarray(delta_p, dtype=np.float64).reshape(4)
+    g = oplus(p, d)
+    if (math.hypot(d[0], d[1]) > params.xy_coarse_m or abs(d[3]) > params.yaw_coarse_rad
+            or d[2] > params.z_miss_m):
+        return np.array([g[0], g[1], g[2] + params.H_m, g[3]]), PHASE_COARSE
+    z_next = p[2] - params.dz_m
+    if params.max_push_below_goal_m is not None:
+        z_next = max(z_next, g[2] - params.max_push_below_goal_m)
+    if g[2] + params.fine_z_gate_m < p[2]:
+        return np.array([g[0], g[1], z_next, g[3]]), PHASE_FINE
+    if params.noise_shared_xy:
+        ux = uy = float(rng.uniform(-params.noise_m, params.noise_m))
+    else:
+        ux, uy = rng.uniform(-params.noise_m, params.noise_m, size=2)
+    return np.array([g[0] + ux, g[1] + uy, z_next, g[3]]), PHASE_CONTACT
+
+
+def direct_step(p, delta_p) -> np.ndarray:
+    """The "direct" ablation (paper's motion-planner baseline): go straight to g = p ⊕ Δp.
+    (4,), (4,) → (4,) world-frame waypoint."""
+    return oplus(np.asarray(p, dtype=np.float64).reshape(4), np.asarray(delta_p, dtype=np.float64).reshape(4))
+
+
+def oracle_delta(p, p_goal_true, symmetry: int, rng: np.random.Generator,
+                 sigma_m: float = 0.003, sigma_rad: float = math.radians(3.0)) -> np.ndarray:
+    """Noisy ground-truth Δp — the "pose oracle + planner" baseline (the paper's FP-Insert
+    analogue: a CAD-based pose estimator with estimation error).
+
+    Δp = (p_goal_true ⊖ p) + n, n ~ N(0, diag(σ_m², σ_m², σ_m², σ_rad²)), drawn
+    independently per component (isotropic in xy, so the frame of the noise does not
+    matter), then Δψ re-wrapped for the symmetry order (n = 0 → Δψ = 0).
+    Shapes: p, p_goal_true (4,) world m / rad → (4,) m / rad in p's yaw frame.
+    """
+    d = ominus(np.asarray(p_goal_true, dtype=np.float64).reshape(4), np.asarray(p, dtype=np.float64).reshape(4),
+               symmetry)
+    noise = rng.normal(0.0, 1.0, size=4) * np.array([sigma_m, sigma_m, sigma_m, sigma_rad])
+    d = d + noise
+    d[3] = float(wrap_angle(d[3], symmetry))
+    return d

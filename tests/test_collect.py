@@ -1,0 +1,205 @@
+"""Data collection with the real workcell: labels, directions, coverage, contact, and a
+real SIGKILL of a collecting process."""
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import mujoco
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+
+from data.collect import CollectConfig, collect_sweep, collect_wiggle
+from data.episode import EpisodeReader, recover
+from data.goal import register_auto, register_current
+from data.stats import dataset_stats
+from sim.objects import resolve_object
+from sim.pose import ominus
+from sim.regions import SweepBox
+from sim.workcell import Workcell
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def scene():
+    wc = Workcell(resolve_object("rectangle"))
+    rng = np.random.default_rng(3)
+    wc.randomize(rng)
+    goal = register_auto(wc, rng)
+    return wc, goal
+
+
+def _record_captures(wc):
+    """Wrap render() to log the simulator's TCP pose at every capture."""
+    log = []
+    orig = wc.render
+
+    def render(*a, **k):
+        log.append((float(wc.data.time), wc.tcp_pose().copy(), wc.in_contact()))
+        return orig(*a, **k)
+
+    wc.render = render
+    return log, lambda: setattr(wc, "render", orig)
+
+
+def _read_all(d):
+    out = []
+    for f in sorted(Path(d).glob("*.mcap")):
+        out.append(EpisodeReader(f))
+    return out
+
+
+def test_goal_registration_error_small(scene):
+    wc, goal = scene
+    assert goal.mode == "auto" and goal.inserted
+    assert goal.error_mm < 1.0 and goal.error_deg < 1.0
+    cur = register_current(wc)
+    assert cur.mode == "current" and abs(cur.error_mm - goal.error_mm) < 0.5
+
+
+def test_sweep_labels_coverage_and_no_contact(scene, tmp_path):
+    wc, goal = scene
+    log, restore = _record_captures(wc)
+    try:
+        res = collect_sweep(wc, tmp_path, 300, goal, seed=5)
+    finally:
+        restore()
+    assert res["samples"] == 300 and res["rejected_in_contact"] == 0
+    readers = _read_all(tmp_path)
+    t = np.concatenate([r.t_sim for r in readers])
+    tcp = np.concatenate([r.T_world_tcp for r in readers])
+    dp = np.concatenate([r.delta_p() for r in readers])
+    contact = np.concatenate([r.contact for r in readers])
+    assert len(t) == 300 and not contact.any()
+    # Every stored label equals Δp recomputed from the simulator state at capture time.
+    by_t = {round(tt, 9): (p, c) for tt, p, c in log}
+    for i in range(len(t)):
+        p_sim, c_sim = by_t[round(float(t[i]), 9)]
+        assert not c_sim
+        assert np.allclose(tcp[i], p_sim, atol=1e-9)
+        assert np.allclose(dp[i], ominus(goal.p_goal, p_sim, wc.symmetry), atol=1e-9)
+    # Capture rate is 15 Hz of simulated time.
+    assert np.allclose(np.diff(readers[0].t_sim), 1 / 15, atol=0.0021)
+    # Samples cover the box: every quarter of x, y and the height range is visited.
+    off = tcp - np.asarray(goal.p_goal)
+    box = SweepBox()
+    for k, (lo, hi) in enumerate([(-box.xy_m, box.xy_m), (-box.xy_m, box.xy_m), (box.z_lo_m, box.z_hi_m)]):
+        h, _ = np.histogram(off[:, k], bins=4, range=(lo, hi))
+        assert (h > 0.05 * len(off)).all(), (k, h)
+        assert off[:, k].min() >= lo - 0.006 and off[:, k].max() <= hi + 0.006
+    assert np.abs(off[:, 3]).max() <= box.yaw_rad + 0.02
+
+
+def test_wiggle_stays_close_and_in_contact(scene, tmp_path):
+    wc, goal = scene
+    res = collect_wiggle(wc, tmp_path, 150, goal, seed=2)
+    assert res["samples"] == 150
+    readers = _read_all(tmp_path)
+    tcp = np.concatenate([r.T_world_tcp for r in readers])
+    contact = np.concatenate([r.contact for r in readers])
+    off = tcp - np.asarray(goal.p_goal)
+    assert np.abs(off[:, :2]).max() <= 0.01
+    assert contact.mean() > 0.6, contact.mean()
+    assert off[:, 2].min() < 0.004, "some frames are inside the hole"
+    st = dataset_stats(tmp_path)
+    assert st["integrity_ok"], st["problems"]
+
+
+def _socket_centroid(wc, cam):
+    r = mujoco.Renderer(wc.model, 96, 96)
+    r.enable_segmentation_rendering()
+    r.update_scene(wc.data, camera=cam, scene_option=wc._scene_option())
+    seg = r.render()
+    r.close()
+    mask = np.isin(seg[..., 0], wc.ids.socket_geoms) & (seg[..., 1] == int(mujoco.mjtObj.mjOBJ_GEOM))
+    ys, xs = np.nonzero(mask)
+    return np.array([xs.mean(), ys.mean()]), mask.sum()
+
+
+def _project(wc, cam, point):
+    """Pixel (u, v) of a world point in a wrist camera (pinhole, MuJoCo conventions)."""
+    cid = mujoco.mj_name2id(wc.model, mujoco.mjtObj.mjOBJ_CAMERA, cam)
+    R = wc.data.cam_xmat[cid].reshape(3, 3)
+    pc = R.T @ (point - wc.data.cam_xpos[cid])
+    f = 48 / np.tan(np.radians(wc.model.cam_fovy[cid]) / 2)
+    return np.array([48 + f * pc[0] / -pc[2], 48 - f * pc[1] / -pc[2]])
+
+
+def test_direction_nudge_plus_x_moves_socket_as_projected(scene):
+    """Moving the gripper +x (its own frame) must move the socket the way the camera
+    geometry predicts, in both views; and Δx must drop by the nudge."""
+    wc, goal = scene
+    g = np.asarray(goal.p_goal)
+    p0 = g + np.array([0.0, 0.0, 0.06, 0.0])
+    for cam in ("wrist_a", "wrist_b"):
+        wc.teleport(p0)
+        c0, n0 = _socket_centroid(wc, cam)
+        u0 = _project(wc, cam, wc.socket_pose[:3])
+        d0 = ominus(g, wc.tcp_pose(), wc.symmetry)
+        psi = wc.tcp_pose()[3]
+        wc.teleport(p0 + np.array([0.01 * np.cos(psi), 0.01 * np.sin(psi), 0, 0]))
+        c1, n1 = _socket_centroid(wc, cam)
+        u1 = _project(wc, cam, wc.socket_pose[:3])
+        d1 = ominus(g, wc.tcp_pose(), wc.symmetry)
+        assert n0 > 30 and n1 > 30
+        shift, pred = c1 - c0, u1 - u0
+        assert np.linalg.norm(pred) > 2
+        assert shift @ pred / (np.linalg.norm(shift) * np.linalg.norm(pred)) > 0.9, (cam, shift, pred)
+        assert abs((d0[0] - d1[0]) - 0.01) < 5e-4
+
+
+def test_cli_collect_and_foxglove_schema(tmp_path):
+    env = dict(os.environ, MUJOCO_GL="egl")
+    cmd = [sys.executable, "-m", "studio.cli"]
+    p = subprocess.run([*cmd, "collect", "sweep", "--object", "hdmi", "--samples", "60", "--out",
+                        str(tmp_path), "--seed", "1"], capture_output=True, text=True, env=env, timeout=300)
+    assert p.returncode == 0, p.stderr
+    assert json.loads(p.stdout.splitlines()[-1])["samples"] == 60
+    p = subprocess.run([*cmd, "dataset", "stats", str(tmp_path), "--json"], capture_output=True, text=True,
+                       env=env, timeout=300)
+    st = json.loads(p.stdout.splitlines()[-1])
+    assert st["samples"] == 60 and st["integrity_ok"] and st["by_kind"] == {"sweep": 60}
+    n = 0
+    for f in tmp_path.glob("*.mcap"):
+        with open(f, "rb") as fh:
+            for schema, _, _ in make_reader(fh).iter_messages():
+                n += schema is not None and schema.name == "foxglove.CompressedImage"
+    assert n == 120
+    rrd = tmp_path / "x.rrd"
+    p = subprocess.run([*cmd, "dataset", "export-rerun", str(tmp_path), "--out", str(rrd)],
+                       capture_output=True, text=True, env=env, timeout=300)
+    assert p.returncode == 0 and rrd.stat().st_size > 10000
+
+
+def test_sigkill_mid_collection_loses_at_most_1s(tmp_path):
+    env = dict(os.environ, MUJOCO_GL="egl")
+    proc = subprocess.Popen([sys.executable, "-m", "studio.cli", "collect", "sweep", "--object", "rectangle",
+                             "--samples", "100000", "--out", str(tmp_path), "--seed", "4"],
+                            stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True, env=env)
+    reported = 0
+    t0 = time.time()
+    while time.time() - t0 < 120:
+        line = proc.stderr.readline()
+        if line.startswith("progress "):
+            reported = int(line.split()[1].split("/")[0])
+            if reported >= 400:
+                break
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    assert reported >= 400
+    assert list(tmp_path.glob("*.mcap.partial")), "the live episode is left as a partial file"
+    reports = recover(tmp_path)
+    # The live episode is recovered; an episode opened just before the kill (header only,
+    # no sample yet) is quarantined with nothing lost.
+    assert reports and all(r.action == "recovered" or (r.action == "quarantined" and r.samples_kept == 0)
+                           for r in reports), reports
+    assert any(r.action == "recovered" for r in reports)
+    kept = sum(len(EpisodeReader(f)) for f in tmp_path.glob("*.mcap"))
+    assert kept >= reported - 15, (kept, reported)   # 15 samples = 1 s at 15 Hz
+    st = dataset_stats(tmp_path)
+    assert st["integrity_ok"], st["problems"]
