@@ -38,6 +38,7 @@ class CollectConfig:
     hz: float = 15.0                   # capture rate, simulated time
     episode_samples: int = 450         # samples per MCAP file (30 s at 15 Hz)
     shuffle_every: int = 8             # sweep targets between distractor reshuffles
+    shuffle_appearance: bool = False   # also re-draw lights / table colour at each reshuffle
     jpeg_quality: int = 90
     sweep_speed: float = 0.15          # m/s between sweep targets
     sweep_ctrl_dt: float = 0.02        # s; free space needs no 100 Hz command updates
@@ -235,6 +236,8 @@ def collect_sweep(wc: Workcell, out_dir: str | Path, n_samples: int, goal: GoalR
             if cancel is not None and cancel.is_set():
                 raise Cancelled()
             if targets % cfg.shuffle_every == cfg.shuffle_every - 1:
+                if cfg.shuffle_appearance:      # lights and table change; the socket stays put
+                    wc.randomize_appearance(rng)
                 for _ in range(10):
                     wc.shuffle_distractors(rng)
                     fs.refresh()

@@ -132,6 +132,21 @@ class DeltaPoseDataset(Dataset):
         """(N, 4) float32 labels in m / rad (no image is read)."""
         return self._delta_p.copy()
 
+    def all_delta_p(self) -> np.ndarray:
+        """Alias of delta_p_array(), the name policy.train looks for."""
+        return self._delta_p
+
+    @property
+    def recipe(self) -> dict:
+        """What the data is, for the checkpoint's data recipe: counts by object and kind."""
+        by_obj: dict[str, int] = {}
+        by_kind: dict[str, int] = {}
+        for row, n in zip(self.episodes, np.bincount(self.episode_of, minlength=len(self.episodes))):
+            by_obj[row.object] = by_obj.get(row.object, 0) + int(n)
+            by_kind[row.kind] = by_kind.get(row.kind, 0) + int(n)
+        return {"samples": len(self), "episodes": len(self.episodes), "by_object": by_obj,
+                "by_kind": by_kind, **getattr(self, "extra_recipe", {})}
+
     def contact_array(self) -> np.ndarray:
         """(N,) bool contact flags."""
         return self._contact.copy()

@@ -69,6 +69,11 @@ class C2FParams:
     noise_m: half-width of the uniform phase-3 perturbation (3 mm).
     noise_shared_xy: one draw for x and y (literal paper) instead of two independent ones.
     max_push_below_goal_m: optional floor on commanded z, relative to g_z (None = none).
+    stall_to_contact: a phase-2 descent that stalled (the measured tip dropped less than
+        stall_m over the last phase-2/3 iteration: it rests on the socket) continues as
+        phase 3. Without it, a socket deeper than fine_z_gate_m leaves a plug resting on
+        the lip in phase 2 forever, pressing straight down with no wiggle (measured here:
+        2 of 5 ground-truth rollouts into a 12 mm deep hole stuck so).
     max_steps / max_time_s: limits for the calling loop (not used by c2f_step itself).
     """
 
@@ -81,11 +86,14 @@ class C2FParams:
     noise_m: float = 0.003
     noise_shared_xy: bool = False
     max_push_below_goal_m: float | None = None
+    stall_to_contact: bool = True
+    stall_m: float = 0.001
     max_steps: int = 60
     max_time_s: float = 60.0
 
 
-def c2f_step(p, delta_p, params: C2FParams, rng: np.random.Generator) -> tuple[np.ndarray, int]:
+def c2f_step(p, delta_p, params: C2FParams, rng: np.random.Generator, *,
+             stalled: bool = False) -> tuple[np.ndarray, int]:
     """One coarse-to-fine iteration.
 
     Args:
@@ -105,7 +113,7 @@ def c2f_step(p, delta_p, params: C2FParams, rng: np.random.Generator) -> tuple[n
     z_next = p[2] - params.dz_m
     if params.max_push_below_goal_m is not None:
         z_next = max(z_next, g[2] - params.max_push_below_goal_m)
-    if g[2] + params.fine_z_gate_m < p[2]:
+    if g[2] + params.fine_z_gate_m < p[2] and not (stalled and params.stall_to_contact):
         return np.array([g[0], g[1], z_next, g[3]]), PHASE_FINE
     if params.noise_shared_xy:
         ux = uy = float(rng.uniform(-params.noise_m, params.noise_m))

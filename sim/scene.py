@@ -32,7 +32,9 @@ class WorkcellConfig:
     ctrl_dt: float = 0.01                # control tick: IK + servo targets (s)
     max_lin_speed: float = 0.15          # TCP waypoint following (m/s)
     max_yaw_speed: float = 1.2           # (rad/s)
-    max_push_m: float = 0.006            # commanded tip never more than this below measured
+    max_push_m: float = 0.003            # commanded tip never more than this below measured
+    # (3 mm: about 5 N of push; at 6 mm, friction on the top face held the plug against
+    # the c2f wiggle: 37/48 vs 47/48 ground-truth-guided insertions, see docs/RESULTS.md)
     kp: tuple[float, ...] = (450.0, 450.0, 350.0, 350.0, 200.0, 200.0, 200.0)
     kv_ratio: float = 0.1                # joint damping gain = kv_ratio * kp
     friction: float = 0.4

@@ -1,0 +1,117 @@
+"""Whole datasets from a recipe: for each object, several randomised scenes, each with
+its goal registered by the scripted insertion, an automated sweep and scripted wiggle.
+
+Resumable and crash-safe: every (object, scene) unit writes into its own folder and marks
+it done with an atomic `DONE.json`; a rerun skips done units and redoes unfinished ones
+from scratch (their partial files are moved aside first), so a killed build loses at most
+the unit in progress.
+"""
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import sys
+import threading
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from data.collect import CollectConfig, collect_sweep, collect_wiggle
+from data.goal import register_auto
+from sim.objects import ObjectSpec, library, resolve_object
+from sim.scene import WorkcellConfig
+from sim.workcell import Workcell
+
+
+@dataclass
+class Recipe:
+    """Paper-like mix: about 80 % sweep and 20 % close-contact wiggle samples."""
+
+    objects: list[str] = field(default_factory=lambda: ["train"])   # names, paths, "train", "heldout"
+    scenes_per_object: int = 4
+    sweep_per_scene: int = 1000
+    wiggle_per_scene: int = 250
+    seed: int = 0
+    image_size: int = 96
+    hz: float = 15.0
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def expand_objects(names: list[str]) -> list[ObjectSpec]:
+    out: list[ObjectSpec] = []
+    for n in names:
+        if n in ("train", "heldout"):
+            out += [o for o in library() if o.split == n]
+        else:
+            out.append(resolve_object(n))
+    return out
+
+
+def build(recipe: Recipe, out_dir: str | Path, *, progress=None,
+          cancel: threading.Event | None = None, log=None) -> dict:
+    """Build (or finish building) the dataset. Returns a summary; writes RECIPE.json."""
+    out = Path(out_dir)
+    if out.exists() and not out.is_dir():
+        raise NotADirectoryError(f"dataset path {out} exists and is not a directory")
+    out.mkdir(parents=True, exist_ok=True)
+    log = log or (lambda msg: print(msg, file=sys.stderr, flush=True))
+    (out / "RECIPE.json").write_text(json.dumps(recipe.to_dict(), indent=1))
+    specs = expand_objects(recipe.objects)
+    units = [(s, k) for s in specs for k in range(recipe.scenes_per_object)]
+    per_unit = recipe.sweep_per_scene + recipe.wiggle_per_scene
+    total = len(units) * per_unit
+    done_samples = 0
+    t0 = time.time()
+    cfg = CollectConfig(hz=recipe.hz)
+    failures = []
+    for i, (spec, k) in enumerate(units):
+        if cancel is not None and cancel.is_set():
+            break
+        unit = out / spec.name / f"scene{k:02d}"
+        marker = unit / "DONE.json"
+        if marker.exists():
+            done_samples += per_unit
+            continue
+        if unit.exists():       # unfinished by a crash: redo it whole
+            shutil.rmtree(unit)
+        unit.mkdir(parents=True)
+        seed = recipe.seed * 100003 + i
+        wc = Workcell(spec, WorkcellConfig(image_size=recipe.image_size), seed=seed)
+        rng = np.random.default_rng(seed)
+        wc.randomize(rng)
+        try:
+            goal = register_auto(wc, rng)
+        except RuntimeError as e:
+            failures.append(f"{spec.name} scene {k}: {e}")
+            log(f"recipe: skipping {spec.name} scene {k}: {e}")
+            shutil.rmtree(unit)
+            continue
+        goal.save(unit / "goal.json")
+        base = done_samples
+
+        def prog(done, tot, info, _base=base):
+            if progress is not None:
+                progress(_base + done, total, {"object": spec.name, "scene": k})
+
+        r1 = collect_sweep(wc, unit, recipe.sweep_per_scene, goal, seed=seed, cfg=cfg, progress=prog,
+                           cancel=cancel)
+        base += r1["samples"]
+        r2 = collect_wiggle(wc, unit, recipe.wiggle_per_scene, goal, seed=seed + 1, cfg=cfg,
+                            progress=lambda d, t, inf, _b=base: progress and progress(_b + d, total, {"object": spec.name}),
+                            cancel=cancel)
+        if r1["cancelled"] or r2["cancelled"]:
+            break
+        tmp = marker.with_name("DONE.json.tmp")
+        tmp.write_text(json.dumps({"sweep": r1["samples"], "wiggle": r2["samples"],
+                                   "goal_error_mm": goal.error_mm, "seed": seed}))
+        os.replace(tmp, marker)
+        done_samples += per_unit
+        log(f"recipe: {spec.name} scene {k} done ({done_samples}/{total} samples, "
+            f"{done_samples / max(time.time() - t0, 1e-9):.0f}/s)")
+    return {"units": len(units), "samples_target": total, "done_samples": done_samples,
+            "failures": failures, "wall_s": round(time.time() - t0, 1)}

@@ -1,0 +1,140 @@
+"""One-click fine-tuning (SPEC §8, paper §IV-D): register the goal on a new object,
+collect about 4 simulated minutes of targeted data around it, fine-tune the generalist,
+and evaluate before and after on the same seeds. Every stage reports its wall time.
+
+Stages (each reported through `progress(stage, done, total, info)` and cancellable):
+  register  scripted guided insertion in one randomised scene (the "single manual reset")
+  collect   sweep (80 %) + scripted wiggle (20 %) around that goal at 15 Hz; distractors,
+            lights and table colour are re-drawn now and then, the socket never moves
+  train     fine-tune from the init checkpoint (its Δp normalisation kept)
+  eval      before (init) and after (fine-tuned), same trial seeds, c2f controller
+"""
+from __future__ import annotations
+
+import json
+import threading
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from data.collect import CollectConfig, collect_sweep, collect_wiggle
+from data.goal import register_auto
+from sim.objects import ObjectSpec
+from sim.scene import WorkcellConfig
+from sim.workcell import Workcell
+
+StageProgress = Callable[[str, int, int, dict], None]
+
+
+@dataclass
+class FinetuneConfig:
+    sim_minutes: float = 4.0          # of targeted data at 15 Hz
+    wiggle_fraction: float = 0.2
+    steps: int = 600
+    batch: int = 32
+    lr: float = 1e-4
+    eval_trials: int = 10
+    eval_seed: int = 100
+    seed: int = 0
+    device: str = "auto"
+    skip_before: bool = False         # the before-evaluation can be skipped to save time
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+class Cancelled(Exception):
+    pass
+
+
+def finetune(spec: ObjectSpec, init_ckpt: str | Path, out_ckpt: str | Path, work_dir: str | Path,
+             cfg: FinetuneConfig | None = None, *, progress: StageProgress | None = None,
+             cancel: threading.Event | None = None, image_size: int | None = None) -> dict:
+    from policy.checkpoint import load_checkpoint
+    from policy.rollout import PolicyPredictor
+    from policy.train import TrainConfig, train
+    from data.dataset import DeltaPoseDataset
+    from studio.cli_policy import run_eval
+
+    cfg = cfg or FinetuneConfig()
+    work = Path(work_dir)
+    work.mkdir(parents=True, exist_ok=True)
+    prog = progress or (lambda *a: None)
+    times: dict[str, float] = {}
+    pol0, meta0 = load_checkpoint(init_ckpt)
+    size = image_size or pol0.cfg.image_size
+
+    def check():
+        if cancel is not None and cancel.is_set():
+            raise Cancelled()
+
+    # register
+    t = time.time()
+    prog("register", 0, 1, {})
+    wc = Workcell(spec, WorkcellConfig(image_size=size), seed=cfg.seed)
+    rng = np.random.default_rng(cfg.seed)
+    wc.randomize(rng)
+    goal = register_auto(wc, rng)
+    goal.save(work / "goal.json")
+    times["register_s"] = round(time.time() - t, 2)
+    prog("register", 1, 1, {"error_mm": goal.error_mm})
+    check()
+
+    # collect
+    t = time.time()
+    n_total = int(round(cfg.sim_minutes * 60 * 15))
+    n_wiggle = int(round(cfg.wiggle_fraction * n_total))
+    ccfg = CollectConfig(hz=15.0, shuffle_appearance=True, shuffle_every=4)
+    data_dir = work / "data"
+    r1 = collect_sweep(wc, data_dir, n_total - n_wiggle, goal, seed=cfg.seed, cfg=ccfg, cancel=cancel,
+                       progress=lambda d, tot, i: prog("collect", d, n_total, {}))
+    check()
+    r2 = collect_wiggle(wc, data_dir, n_wiggle, goal, seed=cfg.seed + 1, cfg=ccfg, cancel=cancel,
+                        progress=lambda d, tot, i: prog("collect", r1["samples"] + d, n_total, {}))
+    check()
+    times["collect_s"] = round(time.time() - t, 2)
+
+    # eval before (same seeds as after)
+    def evaluate(policy, stage):
+        pred = PolicyPredictor(policy, seed=cfg.eval_seed)
+        rows, trials = run_eval([spec], cfg.eval_trials, controller="c2f", predictor=pred, seed=cfg.eval_seed,
+                                cancel=cancel,
+                                on_trial=lambda name, k, s: prog(stage, k + 1, cfg.eval_trials, {"success": s["success"]}))
+        return rows[0], trials
+
+    before = None
+    if not cfg.skip_before:
+        t = time.time()
+        before, _ = evaluate(pol0, "eval_before")
+        times["eval_before_s"] = round(time.time() - t, 2)
+        check()
+
+    # train
+    t = time.time()
+    ds = DeltaPoseDataset([data_dir])
+    ds.preload()
+    ds.extra_recipe = {"finetune_of": str(init_ckpt), "object": spec.name, "goal": goal.to_dict()}
+    tcfg = TrainConfig(steps=cfg.steps, batch=cfg.batch, lr=cfg.lr, warmup=min(50, cfg.steps // 10),
+                       device=cfg.device, seed=cfg.seed, ckpt_every=max(50, cfg.steps // 4),
+                       val_every=cfg.steps, show_progress=False, resume=False)
+    summary = train(tcfg, None, ds, out_ckpt, init_ckpt=init_ckpt, cancel=cancel,
+                    progress=lambda step, tot, loss, val: prog("train", step, tot, {"loss": round(float(loss), 4)}))
+    times["train_s"] = round(time.time() - t, 2)
+    check()
+
+    # eval after
+    t = time.time()
+    pol1, _ = load_checkpoint(out_ckpt)
+    after, trials = evaluate(pol1, "eval_after")
+    times["eval_after_s"] = round(time.time() - t, 2)
+    times["total_s"] = round(sum(times.values()), 2)
+    result = {"object": spec.name, "goal_error_mm": goal.error_mm, "samples": r1["samples"] + r2["samples"],
+              "sim_minutes": round((r1["samples"] + r2["samples"]) / 15 / 60, 2),
+              "before": before, "after": after, "stage_wall_s": times, "config": cfg.to_dict(),
+              "init_ckpt": str(init_ckpt), "out_ckpt": str(out_ckpt),
+              "train": {k: v for k, v in summary.items() if k != "val_history"}}
+    (work / "finetune.json").write_text(json.dumps(result, indent=1, default=str))
+    return result

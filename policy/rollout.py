@@ -1,0 +1,191 @@
+"""One insertion attempt in the workcell (SPEC §6, §7): observe, predict Δp, choose the
+next waypoint with the controller, execute it, repeat until success or a limit.
+
+Used by `studio eval`, fine-tuning's before/after evaluation and the studio's Run panel.
+The predictor is any callable (img_a, img_b) -> (K, 4) Δp samples (m / rad): the
+learned policy, or none for the oracle baseline.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field
+from typing import Callable
+
+import numpy as np
+import torch
+
+from policy.controller import C2FParams, PHASE_COARSE, c2f_step, direct_step, oracle_delta
+from sim.pose import ominus, wrap_angle
+from sim.regions import StartRegion
+from sim.workcell import Workcell
+
+Predictor = Callable[[np.ndarray, np.ndarray], np.ndarray]
+CONTROLLERS = ("c2f", "direct", "oracle")
+
+
+class PolicyPredictor:
+    """Wrap a DeltaPolicy: (img_a, img_b) uint8 (H, W, 3) -> (K, 4) Δp samples."""
+
+    def __init__(self, policy, n_samples: int | None = None, ddim_steps: int | None = None,
+                 seed: int = 0):
+        self.policy = policy.eval()
+        self.n_samples = n_samples
+        self.ddim_steps = ddim_steps
+        self.gen = torch.Generator(device=policy.device).manual_seed(seed)
+
+    @torch.no_grad()
+    def __call__(self, img_a: np.ndarray, img_b: np.ndarray) -> np.ndarray:
+        x = torch.from_numpy(np.stack([img_a, img_b])).permute(0, 3, 1, 2).unsqueeze(0)
+        s = self.policy.predict(x, n_samples=self.n_samples, ddim_steps=self.ddim_steps,
+                                generator=self.gen)
+        return s[0].numpy().astype(np.float64)
+
+
+def mean_delta(samples: np.ndarray, symmetry: int) -> np.ndarray:
+    """Mean of (K, 4) Δp samples; the yaw is averaged on the circle of its symmetry."""
+    m = samples.mean(axis=0)
+    if symmetry >= 1:
+        n = symmetry
+        ang = n * samples[:, 3]
+        m[3] = math.atan2(np.sin(ang).mean(), np.cos(ang).mean()) / n
+    else:
+        m[3] = 0.0
+    return m
+
+
+@dataclass
+class RolloutConfig:
+    controller: str = "c2f"
+    c2f: C2FParams = field(default_factory=C2FParams)
+    max_iters: int = 40
+    max_sim_s: float = 60.0
+    perturb: bool = False                  # move socket + distractors 1-3 cm once
+    perturb_at_iter: tuple[int, int] = (2, 5)
+    offset_cm: tuple[float, float] = (3.0, 6.0)
+    oracle_sigma_m: float = 0.003
+    oracle_sigma_rad: float = math.radians(3.0)
+    phase_timeout_s: tuple[float, float, float] = (3.0, 1.0, 0.4)
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+@dataclass
+class Tick:
+    """One controller iteration, for live plots and traces (mm / deg for people)."""
+
+    iteration: int
+    phase: int
+    delta_p_pred: list[float]     # (4,) m / rad
+    delta_p_true: list[float]     # (4,) m / rad
+    spread: list[float]           # (4,) std of the K samples, m / rad
+    samples: list[list[float]]    # (K, 4) m / rad
+    p_meas: list[float]           # (4,) before the move
+    p_next: list[float]           # (4,) commanded waypoint
+    t_sim: float
+    success: bool
+
+
+class InsertionRollout:
+    """A single trial: set up the scene (seeded), then `iterate()` until `done`."""
+
+    def __init__(self, wc: Workcell, predictor: Predictor | None, cfg: RolloutConfig | None = None,
+                 *, seed: int = 0, randomize: bool = True, start: np.ndarray | None = None):
+        self.wc, self.predictor = wc, predictor
+        self.cfg = cfg or RolloutConfig()
+        if self.cfg.controller not in CONTROLLERS:
+            raise ValueError(f"controller must be one of {CONTROLLERS}, got {self.cfg.controller!r}")
+        if self.cfg.controller != "oracle" and predictor is None:
+            raise ValueError(f"controller {self.cfg.controller!r} needs a policy")
+        self.rng = np.random.default_rng(seed)
+        self.seed = seed
+        if randomize:
+            wc.randomize(self.rng)
+        region = StartRegion(r_lo_m=self.cfg.offset_cm[0] / 100, r_hi_m=self.cfg.offset_cm[1] / 100)
+        self.start = region.sample(wc.goal_true(), self.rng, wc.symmetry) if start is None else np.asarray(start)
+        wc.teleport(self.start)
+        self.t0 = float(wc.data.time)
+        self.ticks: list[Tick] = []
+        self.proximity_mm = wc.axis_error_mm()
+        self.done = False
+        self.success = False
+        self.perturbed_at: int | None = None
+        lo, hi = self.cfg.perturb_at_iter
+        self._perturb_iter = int(self.rng.integers(lo, hi + 1)) if self.cfg.perturb else None
+
+    def true_delta(self, p: np.ndarray) -> np.ndarray:
+        return ominus(self.wc.goal_true(), p, self.wc.symmetry)
+
+    def _perturb(self) -> None:
+        wc = self.wc
+        s = wc.socket_pose
+        r = self.rng.uniform(0.01, 0.03)
+        a = self.rng.uniform(-math.pi, math.pi)
+        s[:2] += r * np.array([math.cos(a), math.sin(a)])
+        s[0] = np.clip(s[0], *wc.cfg.socket_x)
+        s[1] = np.clip(s[1], *wc.cfg.socket_y)
+        wc.set_socket_pose(s)
+        wc.shuffle_distractors(self.rng, wc.n_distractors)
+        self.perturbed_at = len(self.ticks)
+
+    def _track(self, info) -> bool:
+        self.proximity_mm = min(self.proximity_mm, self.wc.axis_error_mm())
+        return False
+
+    def iterate(self) -> Tick:
+        """One controller iteration. Blocks for the simulated motion it commands."""
+        if self.done:
+            raise RuntimeError("rollout is finished")
+        wc, cfg = self.wc, self.cfg
+        if self._perturb_iter is not None and len(self.ticks) == self._perturb_iter and self.perturbed_at is None:
+            self._perturb()
+        p = wc.tcp_pose()
+        d_true = self.true_delta(p)
+        if cfg.controller == "oracle":
+            samples = oracle_delta(p, wc.goal_true(), wc.symmetry, self.rng, cfg.oracle_sigma_m,
+                                   cfg.oracle_sigma_rad)[None]
+        else:
+            a, b = wc.render()
+            samples = np.asarray(self.predictor(a, b), dtype=np.float64).reshape(-1, 4)
+        d = mean_delta(samples, wc.symmetry)
+        if cfg.controller == "c2f":
+            last = self.ticks[-1] if self.ticks else None
+            stalled = bool(last is not None and last.phase in (2, 3)
+                           and last.p_meas[2] - p[2] < cfg.c2f.stall_m)
+            p_next, phase = c2f_step(p, d, cfg.c2f, self.rng, stalled=stalled)
+        else:
+            p_next, phase = direct_step(p, d), 0
+        timeout = cfg.phase_timeout_s[phase - 1] if phase else 3.0
+        wc.move_to(p_next, timeout_s=timeout, on_tick=self._track)
+        self.success = wc.success()
+        spread = samples.std(axis=0) if len(samples) > 1 else np.zeros(4)
+        tick = Tick(iteration=len(self.ticks), phase=int(phase), delta_p_pred=d.tolist(),
+                    delta_p_true=d_true.tolist(), spread=spread.tolist(), samples=samples.tolist(),
+                    p_meas=p.tolist(), p_next=[float(x) for x in p_next],
+                    t_sim=round(float(wc.data.time) - self.t0, 4), success=self.success)
+        self.ticks.append(tick)
+        if self.success or len(self.ticks) >= cfg.max_iters or wc.data.time - self.t0 >= cfg.max_sim_s:
+            self.done = True
+        return tick
+
+    def run(self, on_tick: Callable[[Tick], None] | None = None) -> dict:
+        while not self.done:
+            t = self.iterate()
+            if on_tick is not None:
+                on_tick(t)
+        return self.summary()
+
+    def summary(self) -> dict:
+        err = self.true_delta(self.wc.tcp_pose())
+        return {"seed": self.seed, "success": self.success, "steps": len(self.ticks),
+                "sim_time_s": round(float(self.wc.data.time) - self.t0, 3),
+                "proximity_mm": round(self.proximity_mm, 3),
+                "final_error_mm": round(float(np.hypot(err[0], err[1]) * 1000), 3),
+                "final_yaw_error_deg": round(abs(math.degrees(float(wrap_angle(err[3], max(self.wc.symmetry, 1))))), 3),
+                "start": [round(float(x), 5) for x in self.start],
+                "socket_pose": [round(float(x), 5) for x in self.wc.socket_pose],
+                "perturbed_at": self.perturbed_at,
+                "phases": [t.phase for t in self.ticks],
+                "delta_p_pred": [[round(x, 6) for x in t.delta_p_pred] for t in self.ticks],
+                "delta_p_true": [[round(x, 6) for x in t.delta_p_true] for t in self.ticks],
+                "coarse_iters": sum(t.phase == PHASE_COARSE for t in self.ticks)}

@@ -1,0 +1,119 @@
+"""The coarse-to-fine controller in the real workcell, the baselines, perturbation, and the
+`studio eval` / `studio train` contracts."""
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from policy.rollout import InsertionRollout, RolloutConfig, mean_delta
+from sim.objects import resolve_object
+from sim.workcell import Workcell
+
+ROOT = Path(__file__).resolve().parents[1]
+ENV = dict(os.environ, MUJOCO_GL="egl")
+
+
+def _gt_predictor(box, wc):
+    return lambda a, b: box["r"].true_delta(wc.tcp_pose())[None]
+
+
+def test_c2f_with_true_delta_inserts_and_records_phases():
+    wc = Workcell(resolve_object("rectangle"))
+    ok = 0
+    for seed in range(5):
+        box = {}
+        r = InsertionRollout(wc, _gt_predictor(box, wc), RolloutConfig(controller="c2f"), seed=seed)
+        box["r"] = r
+        s = r.run()
+        ok += s["success"]
+        assert s["phases"][0] == 1, "starts 3-6 cm away: coarse alignment first"
+        assert set(s["phases"]) <= {1, 2, 3}
+        assert len(s["delta_p_pred"]) == len(s["phases"]) == s["steps"]
+        off = np.array(s["start"]) - wc.goal_true()
+        assert 0.03 - 1e-6 <= np.hypot(off[0], off[1]) <= 0.06 + 1e-6 and 0.06 <= off[2] <= 0.10
+    assert ok >= 4
+
+
+def test_direct_motion_with_true_delta_mostly_fails():
+    """The paper's motion-planner ablation: straight to the goal snags on the socket."""
+    wc = Workcell(resolve_object("rectangle"))
+    ok = 0
+    for seed in range(3):
+        box = {}
+        r = InsertionRollout(wc, _gt_predictor(box, wc), RolloutConfig(controller="direct", max_iters=10), seed=seed)
+        box["r"] = r
+        ok += r.run()["success"]
+    assert ok <= 1
+
+
+def test_perturbation_moves_socket_once():
+    wc = Workcell(resolve_object("type-c"))
+    box = {}
+    r = InsertionRollout(wc, _gt_predictor(box, wc), RolloutConfig(controller="c2f", perturb=True), seed=3)
+    box["r"] = r
+    s0 = wc.socket_pose.copy()
+    s = r.run()
+    assert s["perturbed_at"] is not None
+    moved = np.hypot(*(wc.socket_pose[:2] - s0[:2]))
+    assert 0.009 <= moved <= 0.031
+
+
+def test_mean_delta_wraps_yaw_on_symmetry_circle():
+    s = np.array([[0, 0, 0, np.pi / 2 - 0.05], [0, 0, 0, -np.pi / 2 + 0.05]])
+    assert abs(abs(mean_delta(s, 2)[3]) - np.pi / 2) < 0.06   # not 0: both are near ±90°
+    assert mean_delta(s, 0)[3] == 0.0
+
+
+def test_eval_cli_json_shape(tiny_ckpt, tmp_path):
+    out = tmp_path / "e.json"
+    p = subprocess.run([sys.executable, "-m", "studio.cli", "eval", "--checkpoint", str(tiny_ckpt), "--objects",
+                        f"rectangle,{ROOT / 'tests/data/hex-12.toml'}", "--trials", "1", "--seed", "2", "--json", str(out)],
+                       capture_output=True, text=True, env=ENV, timeout=600)
+    assert p.returncode == 0, p.stderr
+    d = json.loads(out.read_text())
+    assert [r["object"] for r in d["objects"]] == ["rectangle", "hex-12"]
+    for r in d["objects"]:
+        assert {"object", "split", "trials", "successes", "within_1cm", "within_5mm", "mean_steps"} <= set(r)
+    assert d["config"]["controller"] == "c2f" and len(d["trials"]) == 2
+    assert {"phases", "delta_p_pred", "delta_p_true"} <= set(d["trials"][0])
+    assert "| rectangle |" in p.stdout
+
+
+def test_eval_oracle_needs_no_checkpoint(tmp_path):
+    out = tmp_path / "o.json"
+    p = subprocess.run([sys.executable, "-m", "studio.cli", "eval", "--controller", "oracle", "--checkpoint",
+                        "/nonexistent.safetensors", "--objects", "round-1", "--trials", "2", "--json", str(out)],
+                       capture_output=True, text=True, env=ENV, timeout=600)
+    assert p.returncode == 0, p.stderr
+    assert json.loads(out.read_text())["objects"][0]["trials"] == 2
+
+
+def test_eval_bad_checkpoint_names_it():
+    p = subprocess.run([sys.executable, "-m", "studio.cli", "eval", "--checkpoint", "/nope/x.safetensors",
+                        "--objects", "round-1", "--trials", "1"], capture_output=True, text=True, env=ENV, timeout=300)
+    assert p.returncode != 0 and "/nope/x.safetensors" in p.stderr
+
+
+def test_train_cli_tiny_run_and_resume(tmp_path):
+    d = tmp_path / "ds"
+    p = subprocess.run([sys.executable, "-m", "studio.cli", "collect", "dataset", "--objects", "usb-3", "--scenes", "1",
+                        "--sweep", "40", "--wiggle", "10", "--out", str(d)], capture_output=True, text=True, env=ENV,
+                       timeout=600)
+    assert p.returncode == 0, p.stderr
+    ck = tmp_path / "m.safetensors"
+    cmd = [sys.executable, "-m", "studio.cli", "train", "--data", str(d), "--out", str(ck), "--steps", "4",
+           "--batch", "4", "--width", "8", "--ckpt-every", "2", "--val-every", "4", "--device", "cpu"]
+    p = subprocess.run(cmd, capture_output=True, text=True, env=ENV, timeout=600)
+    assert p.returncode == 0, p.stderr
+    s = json.loads(p.stdout.splitlines()[-1])
+    assert s["steps"] == 4 and ck.exists() and ck.with_suffix(".json").exists()
+    meta = json.loads(ck.with_suffix(".json").read_text())
+    assert meta["data_recipe"]["by_kind"] == {"sweep": 40, "wiggle": 10}
+    p = subprocess.run([*cmd[:-6], "--steps", "6", *cmd[-4:]], capture_output=True, text=True, env=ENV, timeout=600)
+    assert p.returncode == 0, p.stderr
+    s = json.loads(p.stdout.splitlines()[-1])
+    assert s["resumed"] and s["start_step"] == 4 and s["steps"] == 6
