@@ -18,8 +18,9 @@ N_DISTRACTOR_SLOTS = 8
 CAMERA_NAMES = ("wrist_a", "wrist_b")
 #: Geom group of the socket, plug and distractors in segmentation / visibility checks.
 SOCKET_GROUP = 1
-#: The plug counts as touching something within this distance (m); see the plug class.
-TOUCH_MARGIN_M = 0.0003
+#: A contact within this much simulated time before now counts as touching (s): a plug
+#: sliding on a surface loses and regains contact from one 2 ms step to the next.
+TOUCH_WINDOW_S = 0.02
 
 
 @dataclass
@@ -33,8 +34,9 @@ class WorkcellConfig:
     max_lin_speed: float = 0.15          # TCP waypoint following (m/s)
     max_yaw_speed: float = 1.2           # (rad/s)
     max_push_m: float = 0.003            # commanded tip never more than this below measured
-    # (3 mm: about 5 N of push; at 6 mm, friction on the top face held the plug against
-    # the c2f wiggle: 37/48 vs 47/48 ground-truth-guided insertions, see docs/RESULTS.md)
+    # (3 mm: about 5 N of push. At 6 mm friction on the top face held the plug against the
+    # c2f wiggle: 41/48 vs 48/48 c2f rollouts driven by true or 1 mm-noisy Δp on cross, key,
+    # round-1 and type-c, 6 seeds each.)
     kp: tuple[float, ...] = (450.0, 450.0, 350.0, 350.0, 200.0, 200.0, 200.0)
     kv_ratio: float = 0.1                # joint damping gain = kv_ratio * kp
     friction: float = 0.4
@@ -127,10 +129,9 @@ def build_mjcf(spec: ObjectSpec, cfg: WorkcellConfig, seed: int = 0, *, arm_only
 <default>
   {panda.panda_defaults_xml()}
   <default class="plug">
-    <!-- margin = gap: contacts within 0.3 mm are reported (the "touching" flag of the
-         data) but enforced only on penetration, so the physics is that of margin 0. -->
-    <geom group="{SOCKET_GROUP}" contype="1" conaffinity="1" condim="3" mass="0" density="0"
-          margin="{TOUCH_MARGIN_M}" gap="{TOUCH_MARGIN_M}"/>
+    <!-- margin stays 0: even margin = gap (inactive contacts) changes MuJoCo's convex
+         collision path and jammed 0.2 mm fits at the lip (0/19 vs 19/19 guided). -->
+    <geom group="{SOCKET_GROUP}" contype="1" conaffinity="1" condim="3" mass="0" density="0"/>
   </default>
   <default class="socket">
     <geom group="{SOCKET_GROUP}" contype="1" conaffinity="1" condim="3"/>

@@ -20,7 +20,7 @@ from sim.kinematics import PandaKinematics
 from sim.objects import ObjectSpec
 from sim.pose import wrap_angle
 from sim.render import DualViewRenderer
-from sim.scene import (CAMERA_NAMES, N_DISTRACTOR_SLOTS, WorkcellConfig, build_mjcf,
+from sim.scene import (CAMERA_NAMES, N_DISTRACTOR_SLOTS, TOUCH_WINDOW_S, WorkcellConfig, build_mjcf,
                        effective_spec)
 
 log = logging.getLogger(__name__)
@@ -116,6 +116,7 @@ class Workcell:
         self.q_cmd = panda.Q_NOMINAL.copy()
         self.p_cmd = np.zeros(4)
         self.divergences: list[DivergenceEvent] = []
+        self._last_contact_t = -1.0
         self._good_state: np.ndarray | None = None
         self._state_spec = mujoco.mjtState.mjSTATE_INTEGRATION
         self._renderer: DualViewRenderer | None = None
@@ -193,8 +194,14 @@ class Workcell:
         return out
 
     def in_contact(self) -> bool:
-        """True when the plug (or a finger) touches anything outside the robot: the plug
-        within TOUCH_MARGIN_M (0.3 mm) of it, or a finger penetrating it."""
+        """True when the plug (or a finger) touches anything outside the robot now, or did
+        within the last TOUCH_WINDOW_S of simulated time (a debounced contact sensor)."""
+        if self._contact_now():
+            self._last_contact_t = float(self.data.time)
+            return True
+        return float(self.data.time) - self._last_contact_t <= TOUCH_WINDOW_S + 1e-9
+
+    def _contact_now(self) -> bool:
         d = self.data
         if d.ncon == 0:
             return False
@@ -311,6 +318,7 @@ class Workcell:
         d.ctrl[7:] = 0.0
         d.act[:] = 0.0 if self.model.na else d.act
         self.q_cmd = res.q.copy()
+        self._last_contact_t = -1.0
         mujoco.mj_forward(self.model, d)
         self.p_cmd = self.tcp_pose()
         self.p_cmd[3] = pose[3]          # keep the caller's yaw branch (continuity)
@@ -362,7 +370,10 @@ class Workcell:
         qdot_ref = (res.q - self.q_cmd) / dt
         self.q_cmd = res.q
         self.data.ctrl[:7] = res.q + cfg.kv_ratio * qdot_ref
-        mujoco.mj_step(self.model, self.data, nstep=n_sub)
+        for _ in range(n_sub):     # one step at a time: every contact sets the touch clock
+            mujoco.mj_step(self.model, self.data)
+            if self.data.ncon and self._contact_now():
+                self._last_contact_t = float(self.data.time)
         reason = self._diverged()
         if reason is not None:
             self._recover(reason)
