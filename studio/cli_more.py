@@ -102,9 +102,10 @@ def cmd_dataset_export(a) -> int:
 
 def add_commands(sub) -> None:
     col = sub.add_parser("collect", help="collect labelled episodes").add_subparsers(dest="kind", required=True)
-    from studio import cli_policy
+    from studio import cli_policy, experiments
 
     cli_policy.add_commands(sub, col)
+    experiments.add_commands(sub)
     for kind, hlp in (("sweep", "automated free-space sweep around a registered goal"),
                       ("wiggle", "close-contact wiggle with the scripted operator")):
         s = col.add_parser(kind, help=hlp)

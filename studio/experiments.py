@@ -1,0 +1,186 @@
+"""`studio experiment NAME`: the paper's tables, reproduced in the workcell with fixed
+seeds. Each writes `results/experiments/NAME.json` (the `studio eval` shape, with one
+entry per variant under "variants"), `NAME.md` and `NAME.png`.
+
+Eval-only experiments reuse one checkpoint; the ablations that need their own training
+run train at a stated smaller scale (`--steps`), which the JSON records.
+"""
+from __future__ import annotations
+
+import json
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+ROOT = Path(__file__).resolve().parents[1]
+OUT = ROOT / "results" / "experiments"
+
+
+@dataclass
+class Variant:
+    label: str
+    controller: str = "c2f"
+    objects: str = "heldout"
+    perturb: bool = False
+    offset_cm: tuple[float, float] = (3.0, 6.0)
+    clearance_mm: float | None = None
+    distractors: tuple[int, int] | None = None
+    ddim_steps: int | None = None
+    checkpoint: str | None = None         # None: the shipped generalist
+    train: dict | None = None             # train a checkpoint first (ablations)
+
+
+@dataclass
+class Experiment:
+    name: str
+    title: str
+    variants: list[Variant]
+    trials: int = 10
+    seed: int = 0
+    notes: str = ""
+
+
+PAPER_ABLATION_OBJECTS = "type-c,ethernet,stick"
+
+EXPERIMENTS: dict[str, Experiment] = {e.name: e for e in [
+    Experiment("zero_shot", "Zero-shot on the 15 held-out objects: c2f vs pose oracle vs direct (Tables I, II)",
+               [Variant("c2f"), Variant("oracle", controller="oracle"), Variant("direct", controller="direct")]),
+    Experiment("perturbation", "Socket and distractors moved 1-3 cm once during execution (perturbation table)",
+               [Variant("c2f, perturbed", objects="rectangle,ethernet,type-c", perturb=True)], trials=5),
+    Experiment("extreme_offset", "10 cm start offset (paper: HDMI, 3/5)",
+               [Variant("c2f, 10 cm", objects="hdmi", offset_cm=(10.0, 10.0))], trials=5),
+    Experiment("ddim_steps", "DDIM steps 1, 5, 10, 50 (Fig. 5)",
+               [Variant(f"DDIM-{k}", objects=PAPER_ABLATION_OBJECTS, ddim_steps=k) for k in (1, 5, 10, 50)]),
+    Experiment("controller_ablation", "Direct motion instead of c2f (Fig. 5)",
+               [Variant("c2f", objects=PAPER_ABLATION_OBJECTS),
+                Variant("direct", objects=PAPER_ABLATION_OBJECTS, controller="direct")]),
+    Experiment("clearance", "Success against clearance 1.0, 0.5, 0.2, 0.1 mm (beyond the paper)",
+               [Variant(f"{c} mm", objects="rectangle,round-1,type-c,key", clearance_mm=c) for c in (1.0, 0.5, 0.2, 0.1)]),
+    Experiment("distractors", "Success against the number of distractors (beyond the paper)",
+               [Variant(f"{n} distractors", objects="rectangle,round-1,type-c,key", distractors=(n, n)) for n in (0, 4, 8)]),
+    Experiment("data_ablation", "Training data: sweep-only, wiggle-only, 12 / 50 / 100 % (Fig. 5, Table IV, Fig. 6)",
+               [Variant("sweep only", objects=PAPER_ABLATION_OBJECTS, train={"kinds": "sweep"}),
+                Variant("wiggle only", objects=PAPER_ABLATION_OBJECTS, train={"kinds": "wiggle"}),
+                Variant("12 %", objects=PAPER_ABLATION_OBJECTS, train={"fraction": 0.12}),
+                Variant("50 %", objects=PAPER_ABLATION_OBJECTS, train={"fraction": 0.5}),
+                Variant("100 %", objects=PAPER_ABLATION_OBJECTS, train={})]),
+    Experiment("model_ablation", "No colour augmentation; MSE head vs diffusion head (Fig. 5)",
+               [Variant("diffusion (reference)", objects=PAPER_ABLATION_OBJECTS, train={}),
+                Variant("no colour aug", objects=PAPER_ABLATION_OBJECTS, train={"no_color_aug": True}),
+                Variant("MSE head", objects=PAPER_ABLATION_OBJECTS, train={"head": "mse"})]),
+]}
+
+
+def _train_variant(v: Variant, data: str, steps: int, workdir: Path) -> str:
+    """Train an ablation checkpoint (resumable; reused when already finished)."""
+    from studio.cli import main as studio_main
+
+    tag = "_".join(f"{k}-{val}" for k, val in sorted(v.train.items())) or "reference"
+    ck = workdir / f"{tag}_{steps}.safetensors"
+    if ck.exists() and json.loads(ck.with_suffix(".json").read_text()).get("train_summary", {}).get("steps") == steps:
+        return str(ck)
+    args = ["train", "--data", data, "--out", str(ck), "--steps", str(steps), "--batch", "32", "--preload",
+            "--val-every", str(steps)]
+    if "kinds" in v.train:
+        args += ["--kinds", v.train["kinds"]]
+    if "fraction" in v.train:
+        args += ["--fraction", str(v.train["fraction"])]
+    if v.train.get("no_color_aug"):
+        args += ["--no-color-aug"]
+    if "head" in v.train:
+        args += ["--head", v.train["head"]]
+    rc = studio_main(args)
+    if rc:
+        raise RuntimeError(f"training {tag} failed ({rc})")
+    return str(ck)
+
+
+def plot(name: str, title: str, variants: list[dict], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    objs = [r["object"] for r in variants[0]["objects"]]
+    fig, ax = plt.subplots(figsize=(max(6, 0.6 * len(objs) * len(variants) / 2 + 3), 3.6))
+    w = 0.8 / len(variants)
+    for k, v in enumerate(variants):
+        rates = [r["successes"] / max(r["trials"], 1) for r in v["objects"]]
+        ax.bar([i + k * w for i in range(len(objs))], rates, width=w, label=v["label"])
+    ax.set_xticks([i + 0.4 - w / 2 for i in range(len(objs))])
+    ax.set_xticklabels(objs, rotation=45, ha="right", fontsize=8)
+    ax.set_ylim(0, 1.05)
+    ax.set_ylabel("success rate")
+    ax.set_title(title, fontsize=9)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def run_experiment(name: str, *, trials: int | None = None, checkpoint: str | None = None,
+                   data: str = "runs/pretrain_data", train_steps: int = 1500, log: Callable = print) -> dict:
+    from data.recipes import expand_objects
+    from policy.rollout import PolicyPredictor
+    from studio.cli_policy import load_policy, markdown_table, run_eval
+
+    if name not in EXPERIMENTS:
+        raise KeyError(f"unknown experiment {name!r}; one of {sorted(EXPERIMENTS)}")
+    exp = EXPERIMENTS[name]
+    n = trials or exp.trials
+    OUT.mkdir(parents=True, exist_ok=True)
+    t0 = time.time()
+    results = []
+    for v in exp.variants:
+        t1 = time.time()
+        ck = v.checkpoint or checkpoint
+        if v.train is not None:
+            ck = _train_variant(v, data, train_steps, ROOT / "runs" / "ablations")
+        pred = None
+        if v.controller != "oracle":
+            pol, _, ckp = load_policy(ck)
+            pred = PolicyPredictor(pol, ddim_steps=v.ddim_steps, seed=exp.seed)
+        rows, tr = run_eval(expand_objects(v.objects.split(",")), n, controller=v.controller, predictor=pred,
+                            seed=exp.seed, perturb=v.perturb, offset_cm=v.offset_cm, clearance_mm=v.clearance_mm,
+                            distractors=v.distractors)
+        results.append({"label": v.label, "objects": rows, "trials": tr, "checkpoint": ck,
+                        "variant": {k: getattr(v, k) for k in v.__dataclass_fields__}, "wall_s": round(time.time() - t1, 1)})
+        log(f"{name}: {v.label}: {sum(r['successes'] for r in rows)}/{sum(r['trials'] for r in rows)}")
+    out = {"experiment": name, "title": exp.title, "objects": results[0]["objects"], "variants": results,
+           "config": {"trials": n, "seed": exp.seed, "checkpoint": checkpoint, "train_steps": train_steps,
+                      "command": f"studio experiment {name}" + (f" --trials {trials}" if trials else ""),
+                      "wall_s": round(time.time() - t0, 1)},
+           "trials": results[0]["trials"]}
+    (OUT / f"{name}.json").write_text(json.dumps(out, indent=1, default=str))
+    md = [f"# {exp.title}", "", f"`{out['config']['command']}` — {n} trials per object, seed {exp.seed}, "
+          f"wall {out['config']['wall_s']} s", ""]
+    for r in results:
+        md += [f"## {r['label']}", "", markdown_table(r["objects"]), ""]
+    (OUT / f"{name}.md").write_text("\n".join(md))
+    plot(name, exp.title, results, OUT / f"{name}.png")
+    return out
+
+
+def cmd_experiment(a) -> int:
+    if a.name == "list":
+        for k, e in EXPERIMENTS.items():
+            print(f"{k:22s} {e.title}")
+        return 0
+    out = run_experiment(a.name, trials=a.trials, checkpoint=a.checkpoint, data=a.data, train_steps=a.train_steps,
+                         log=lambda m: print(m, file=sys.stderr, flush=True))
+    print(json.dumps({"experiment": a.name, "json": str(OUT / f"{a.name}.json"),
+                      "variants": {v["label"]: f"{sum(r['successes'] for r in v['objects'])}/"
+                                   f"{sum(r['trials'] for r in v['objects'])}" for v in out["variants"]}}))
+    return 0
+
+
+def add_commands(sub) -> None:
+    s = sub.add_parser("experiment", help="reproduce one of the paper's tables (`list` shows them)")
+    s.add_argument("name", choices=["list", *EXPERIMENTS])
+    s.add_argument("--trials", type=int, default=None)
+    s.add_argument("--checkpoint", default=None)
+    s.add_argument("--data", default="runs/pretrain_data", help="pretraining data (ablations retrain on it)")
+    s.add_argument("--train-steps", type=int, default=1500, help="training steps per ablation checkpoint")
+    s.set_defaults(fn=cmd_experiment)
