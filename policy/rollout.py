@@ -65,6 +65,11 @@ class RolloutConfig:
     oracle_sigma_m: float = 0.003
     oracle_sigma_rad: float = math.radians(3.0)
     phase_timeout_s: tuple[float, float, float] = (3.0, 1.0, 0.4)
+    # Baselines plan once and execute, as a motion planner fed one pose estimate does
+    # (paper: FP-Insert and the direct-motion ablation). More re-plans turn them into a
+    # closed-loop random search around the goal, which is a different method.
+    baseline_replans: int = 0
+    baseline_timeout_s: float = 4.0
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -155,7 +160,7 @@ class InsertionRollout:
             p_next, phase = c2f_step(p, d, cfg.c2f, self.rng, stalled=stalled)
         else:
             p_next, phase = direct_step(p, d), 0
-        timeout = cfg.phase_timeout_s[phase - 1] if phase else 3.0
+        timeout = cfg.phase_timeout_s[phase - 1] if phase else cfg.baseline_timeout_s
         wc.move_to(p_next, timeout_s=timeout, on_tick=self._track)
         self.success = wc.success()
         spread = samples.std(axis=0) if len(samples) > 1 else np.zeros(4)
@@ -164,7 +169,8 @@ class InsertionRollout:
                     p_meas=p.tolist(), p_next=[float(x) for x in p_next],
                     t_sim=round(float(wc.data.time) - self.t0, 4), success=self.success)
         self.ticks.append(tick)
-        if self.success or len(self.ticks) >= cfg.max_iters or wc.data.time - self.t0 >= cfg.max_sim_s:
+        limit = cfg.max_iters if cfg.controller == "c2f" else 1 + cfg.baseline_replans
+        if self.success or len(self.ticks) >= limit or wc.data.time - self.t0 >= cfg.max_sim_s:
             self.done = True
         return tick
 

@@ -44,7 +44,7 @@ def test_direct_motion_with_true_delta_mostly_fails():
     ok = 0
     for seed in range(3):
         box = {}
-        r = InsertionRollout(wc, _gt_predictor(box, wc), RolloutConfig(controller="direct", max_iters=10), seed=seed)
+        r = InsertionRollout(wc, _gt_predictor(box, wc), RolloutConfig(controller="direct"), seed=seed)
         box["r"] = r
         ok += r.run()["success"]
     assert ok <= 1
