@@ -314,13 +314,19 @@ def train(train_cfg: TrainConfig, policy_cfg: PolicyConfig | None, dataset: Data
     dev = resolve_device(tcfg.device)
     prev_threads = torch.get_num_threads()
     threads = tcfg.threads or cpu_count()
+    prev_denormal = None
     if dev.type == "cpu":
         torch.set_num_threads(threads)
+        # Denormal floats (weights and grads decaying towards zero) make x86 float
+        # arithmetic 10-100x slower: measured here as 0.3 s -> 5 s per step after ~700 steps.
+        prev_denormal = torch.set_flush_denormal(True)
     try:
         return _train(tcfg, policy_cfg, dataset, out_ckpt, init_ckpt, val_dataset, progress, cancel,
                       data_recipe, dev, threads)
     finally:
         torch.set_num_threads(prev_threads)
+        if prev_denormal is not None:
+            torch.set_flush_denormal(False)
 
 
 def _train(tcfg, policy_cfg, dataset, out_ckpt, init_ckpt, val_dataset, progress, cancel,

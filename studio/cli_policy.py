@@ -98,7 +98,7 @@ def cmd_train(a) -> int:
                             augment=AugmentConfig(color=not a.no_color_aug, shift_px=a.shift_px))
     tcfg = TrainConfig(steps=a.steps, batch=a.batch, lr=a.lr, device=a.device, seed=a.seed,
                        ckpt_every=a.ckpt_every, val_every=a.val_every, ship_fp16=a.fp16,
-                       max_wall_s=a.max_wall_s, renormalize=False)
+                       max_wall_s=a.max_wall_s, renormalize=False, threads=a.threads)
     try:
         summary = train(tcfg, pcfg, ds, a.out, init_ckpt=a.init)
     except (ValueError, RuntimeError) as e:
@@ -295,6 +295,9 @@ def add_commands(sub, collect_sub) -> None:
     s.add_argument("--val-every", type=int, default=500)
     s.add_argument("--max-wall-s", type=float, default=0.0, help="stop (and save) after this long")
     s.add_argument("--fp16", action="store_true", help="ship fp16 weights")
+    s.add_argument("--threads", type=int, default=0,
+                   help="torch CPU threads (0 = all cores; 1 when other work shares the cores: "
+                        "oversubscribed OpenMP threads stall each other)")
     s.set_defaults(fn=cmd_train)
 
     s = sub.add_parser("eval", help="evaluate insertion (SPEC §7)")

@@ -13,4 +13,4 @@ STEPS=${STEPS:-6000}
 export MUJOCO_GL=egl
 .venv/bin/studio collect dataset --objects train --scenes 6 --sweep 700 --wiggle 180 --out "$DATA" --seed 0
 .venv/bin/studio train --data "$DATA" --out "$OUT" --steps "$STEPS" --batch 32 --width 32 \
-  --image-size 96 --preload --ckpt-every 250 --val-every 1000 --seed 0
+  --image-size 96 --preload --ckpt-every 250 --val-every 1000 --seed 0 --threads "${THREADS:-0}"
