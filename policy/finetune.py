@@ -40,6 +40,7 @@ class FinetuneConfig:
     eval_seed: int = 100
     seed: int = 0
     device: str = "auto"
+    threads: int = 0                  # torch CPU threads (0 = all cores)
     skip_before: bool = False         # the before-evaluation can be skipped to save time
 
     def to_dict(self) -> dict:
@@ -118,7 +119,7 @@ def finetune(spec: ObjectSpec, init_ckpt: str | Path, out_ckpt: str | Path, work
     ds.preload()
     ds.extra_recipe = {"finetune_of": str(init_ckpt), "object": spec.name, "goal": goal.to_dict()}
     tcfg = TrainConfig(steps=cfg.steps, batch=cfg.batch, lr=cfg.lr, warmup=min(50, cfg.steps // 10),
-                       device=cfg.device, seed=cfg.seed, ckpt_every=max(50, cfg.steps // 4),
+                       device=cfg.device, seed=cfg.seed, ckpt_every=max(50, cfg.steps // 4), threads=cfg.threads,
                        val_every=cfg.steps, show_progress=False, resume=False)
     summary = train(tcfg, None, ds, out_ckpt, init_ckpt=init_ckpt, cancel=cancel,
                     progress=lambda step, tot, loss, val: prog("train", step, tot, {"loss": round(float(loss), 4)}))

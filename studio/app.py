@@ -114,8 +114,8 @@ class StudioApp:
         self.policy: dict = {"name": None, "state": "none", "error": None}
         self._predictor = None
         self._driver: tuple[str, float] | None = None
-        self._last_scene_pub = 0.0
-        self._last_cam_pub = 0.0
+        self._next_scene_pub = 0.0
+        self._next_cam_pub = 0.0
         self._images = None
         self.stats = {"ticks": 0, "scene_pubs": 0, "camera_pubs": 0, "late_ticks": 0, "commands": 0,
                       "started": time.time(), "divergence_recoveries": 0}
@@ -163,8 +163,14 @@ class StudioApp:
     def add_listener(self, listener) -> None:
         """A listener gets on_workcell(app, wc), on_appearance(app, wc), on_frame(app, wc,
         images_or_None), on_tick(app, tick_dict), on_run_end(app, run) — all called on the
-        sim thread, so it may read the Workcell there (and only there)."""
+        sim thread, so it may read the Workcell there (and only there). It is attached on
+        the sim thread and gets on_workcell for the current Workcell first."""
+        self.call("attach", listener=listener)
+
+    def _op_attach(self, listener) -> dict:
         self.listeners.append(listener)
+        self._notify(listener, "on_workcell", self.wc)
+        return {}
 
     # ============================================================ the sim thread
     def _run(self) -> None:
@@ -222,15 +228,21 @@ class StudioApp:
             if cmd.op in ("take_control", "release_control"):
                 args["client"] = cmd.client
             res = op.fn(**args)
-            cmd.future.set_result(res)
         except StudioError as e:
-            cmd.future.set_exception(e)
+            res, err = None, e
         except TypeError as e:              # wrong/missing arguments from a front end
-            cmd.future.set_exception(BadRequest(f"{cmd.op}: {e}"))
+            res, err = None, BadRequest(f"{cmd.op}: {e}")
         except Exception as e:
             log.exception("command %s failed", cmd.op)
-            cmd.future.set_exception(StudioError(f"{cmd.op} failed: {type(e).__name__}: {e}", 500))
+            res, err = None, StudioError(f"{cmd.op} failed: {type(e).__name__}: {e}", 500)
+        else:
+            err = None
+        # Publish the new state before answering, so a caller reading /api/state next sees it.
         self._refresh_snapshot()
+        if err is None:
+            cmd.future.set_result(res)
+        else:
+            cmd.future.set_exception(err)
 
     # ------------------------------------------------------------ control lease
     def _claim(self, client: str) -> None:
@@ -319,12 +331,14 @@ class StudioApp:
 
     def _publish(self, force: bool = False) -> None:
         now = time.perf_counter()
-        if not force and now - self._last_scene_pub < 1.0 / self.cfg.scene_hz:
+        if not force and now < self._next_scene_pub:
             return
-        self._last_scene_pub = now
+        # Deadlines advance by whole periods (not "now + period"), so the rates hold at
+        # 30 / 15 Hz on a 10 ms tick grid; after a stall they restart from now.
+        self._next_scene_pub = max(self._next_scene_pub + 1.0 / self.cfg.scene_hz, now - 0.05)
         images = None
-        if self.cfg.render and (force or now - self._last_cam_pub >= 1.0 / self.cfg.camera_hz):
-            self._last_cam_pub = now
+        if self.cfg.render and (force or now >= self._next_cam_pub):
+            self._next_cam_pub = max(self._next_cam_pub + 1.0 / self.cfg.camera_hz, now - 0.05)
             images = self.wc.render()
             self._images = images
             self.stats["camera_pubs"] += 1
@@ -360,7 +374,7 @@ class StudioApp:
             "run": {k: v for k, v in self.run.items() if k != "ticks"} | {"n_ticks": len(self.run["ticks"])},
             "telemetry": {"last_tick": last, "live": live},
             "driver": None if d is None or time.monotonic() - d[1] > CONTROL_IDLE_S else d[0],
-            "stats": dict(self.stats),
+            "stats": dict(self.stats, wall=time.time()),
         }
         with self._snap_lock:
             self._snapshot = snap
@@ -371,6 +385,7 @@ class StudioApp:
             self._ops[name] = _Op(fn, mutating, live_ok)
 
         op("state", lambda: self.snapshot(), mutating=False, live_ok=True)
+        op("attach", self._op_attach, mutating=False, live_ok=True)
         op("scene", self._op_scene)
         op("reset", self._op_reset)
         op("distractors", self._op_distractors)
@@ -727,26 +742,3 @@ class StudioApp:
                 "goal": None if self.goal is None else self.goal.to_dict(),
                 "tcp_pose": wc.tcp_pose().tolist()}
 
-
-def workcell_from_snapshot(snap: dict):
-    """A new Workcell showing the snapshot's scene (for a job thread). Returns (wc, spec, goal)."""
-    import mujoco
-
-    from data.goal import GoalRecord
-    from sim.objects import parse_object
-    from sim.scene import WorkcellConfig
-    from sim.workcell import Workcell
-
-    spec = parse_object(snap["object_toml"], path=snap["object_path"] or "<snapshot>", split=snap["split"])
-    wc = Workcell(spec, WorkcellConfig.from_dict(snap["workcell_cfg"]), seed=snap["seed"])
-    m, d = wc.model, wc.data
-    wc.set_socket_pose(np.asarray(snap["socket_pose"]))
-    d.mocap_pos[:] = snap["mocap_pos"]
-    d.mocap_quat[:] = snap["mocap_quat"]
-    wc.n_distractors = snap["n_distractors"]
-    for k in ("geom_rgba", "mat_rgba", "mat_texrepeat", "light_diffuse", "light_pos", "light_dir"):
-        getattr(m, k)[:] = snap[k]
-    mujoco.mj_forward(m, d)
-    wc.teleport(np.asarray(snap["tcp_pose"]))
-    goal = None if snap["goal"] is None else GoalRecord(**snap["goal"])
-    return wc, spec, goal

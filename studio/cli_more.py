@@ -105,6 +105,7 @@ def add_commands(sub) -> None:
     from studio import cli_policy, experiments
 
     cli_policy.add_commands(sub, col)
+    __import__("studio.cli_serve").cli_serve.add_commands(sub)
     experiments.add_commands(sub)
     for kind, hlp in (("sweep", "automated free-space sweep around a registered goal"),
                       ("wiggle", "close-contact wiggle with the scripted operator")):

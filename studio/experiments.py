@@ -163,10 +163,63 @@ def run_experiment(name: str, *, trials: int | None = None, checkpoint: str | No
     return out
 
 
+def run_finetune_table(*, checkpoint: str | None, steps: int, trials: int | None, objects: str | None,
+                       log: Callable = print) -> dict:
+    """Table III: fine-tune every held-out object below 9/10 in the zero-shot table."""
+    from policy.finetune import FinetuneConfig, finetune
+    from sim.objects import resolve_object
+    from studio.cli_policy import DEFAULT_CHECKPOINT
+
+    zs = OUT / "zero_shot.json"
+    if objects:
+        names = objects.split(",")
+    else:
+        if not zs.exists():
+            raise FileNotFoundError(f"{zs} not found: run `studio experiment zero_shot` first")
+        names = [r["object"] for r in json.loads(zs.read_text())["objects"] if r["successes"] < 0.9 * r["trials"]]
+    init = checkpoint or str(DEFAULT_CHECKPOINT)
+    rows, details = [], []
+    t0 = time.time()
+    for name in names:
+        spec = resolve_object(name)
+        work = ROOT / "runs" / "finetune" / name
+        cfg = FinetuneConfig(steps=steps, eval_trials=trials or 10, threads=1)
+        res = finetune(spec, init, work / f"{name}.safetensors", work, cfg)
+        details.append(res)
+        rows.append({"object": name, "split": spec.split, "zero_shot": res["before"]["successes"],
+                     "fine_tuned": res["after"]["successes"], "trials": res["after"]["trials"],
+                     **{k: v for k, v in res["stage_wall_s"].items()}})
+        log(f"finetune: {name}: {res['before']['successes']}/{res['before']['trials']} -> "
+            f"{res['after']['successes']}/{res['after']['trials']} in {res['stage_wall_s']['total_s']} s")
+    out = {"experiment": "finetune", "title": "Fine-tuning of the objects below 9/10 (Table III)",
+           "rows": rows, "details": details,
+           "objects": [d["after"] for d in details],
+           "config": {"checkpoint": init, "steps": steps, "command": "studio experiment finetune",
+                      "wall_s": round(time.time() - t0, 1)}}
+    (OUT / "finetune.json").write_text(json.dumps(out, indent=1, default=str))
+    md = ["# Fine-tuning of the objects below 9/10 (Table III)", "",
+          "| object | zero-shot | fine-tuned | register s | collect s | train s | eval s (before+after) | total s |",
+          "|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        md.append(f"| {r['object']} | {r['zero_shot']}/{r['trials']} | {r['fine_tuned']}/{r['trials']} | "
+                  f"{r.get('register_s')} | {r.get('collect_s')} | {r.get('train_s')} | "
+                  f"{round(r.get('eval_before_s', 0) + r.get('eval_after_s', 0), 1)} | {r.get('total_s')} |")
+    (OUT / "finetune.md").write_text("\n".join(md) + "\n")
+    return out
+
+
 def cmd_experiment(a) -> int:
+    if a.name == "finetune":
+        OUT.mkdir(parents=True, exist_ok=True)
+        out = run_finetune_table(checkpoint=a.checkpoint, steps=a.train_steps if a.train_steps != 1500 else 600,
+                                 trials=a.trials, objects=a.objects,
+                                 log=lambda m: print(m, file=sys.stderr, flush=True))
+        print(json.dumps({"experiment": "finetune", "rows": out["rows"]}))
+        return 0
     if a.name == "list":
         for k, e in EXPERIMENTS.items():
             print(f"{k:22s} {e.title}")
+        print(f"{'finetune':22s} Fine-tuning of the objects below 9/10 in zero_shot (Table III)")
         return 0
     out = run_experiment(a.name, trials=a.trials, checkpoint=a.checkpoint, data=a.data, train_steps=a.train_steps,
                          log=lambda m: print(m, file=sys.stderr, flush=True))
@@ -178,7 +231,8 @@ def cmd_experiment(a) -> int:
 
 def add_commands(sub) -> None:
     s = sub.add_parser("experiment", help="reproduce one of the paper's tables (`list` shows them)")
-    s.add_argument("name", choices=["list", *EXPERIMENTS])
+    s.add_argument("name", choices=["list", "finetune", *EXPERIMENTS])
+    s.add_argument("--objects", default=None, help="finetune: these objects instead of those below 9/10")
     s.add_argument("--trials", type=int, default=None)
     s.add_argument("--checkpoint", default=None)
     s.add_argument("--data", default="runs/pretrain_data", help="pretraining data (ablations retrain on it)")

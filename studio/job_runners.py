@@ -4,16 +4,15 @@
 answers 400/409 at once) and returns ``(clean_params, run)``; ``run(ctx)`` executes on
 the job worker thread (`studio.jobs`).
 
-Sim jobs (sweep, and the workcells inside finetune / eval) never touch the live
-Workcell: the sweep rebuilds the studio's current scene from a snapshot taken at submit
-time (`studio.app.workcell_from_snapshot`), finetune and eval build their own seeded
-scenes as `policy.finetune` / `studio.cli_policy.run_eval` define them. Torch runs with
+The work runs in a child process (`studio.job_process`, functions in `studio.job_work`)
+and never touches the live Workcell: the sweep rebuilds the studio's current scene from a
+snapshot taken at submit time, finetune and eval build their own seeded scenes as
+`policy.finetune` / `studio.cli_policy.run_eval` define them. Torch runs with
 ``threads`` intra-op threads (default 1) so the live sim keeps a core.
 """
 from __future__ import annotations
 
 import math
-from pathlib import Path
 
 from studio.errors import BadRequest, Conflict
 from studio.validate import check_name
@@ -88,6 +87,22 @@ def _default_ckpt(app) -> str:
     return "generalist"
 
 
+def _obj(spec) -> dict:
+    return {"name": spec.name, "toml": spec.source, "path": spec.path, "split": spec.split}
+
+
+def _in_process(target: str, payload: dict, after=None):
+    from studio.job_process import run_in_process
+
+    def run(ctx):
+        res = run_in_process(ctx, target, payload)
+        if after is not None and not ctx.cancel.is_set():
+            after(res)
+        return res
+
+    return run
+
+
 # ------------------------------------------------------------------- prepare
 def prepare(app, kind: str, params) -> tuple[dict, callable]:
     if kind not in KINDS:
@@ -104,27 +119,11 @@ def _sweep(app, p: _P):
     if snap["goal"] is None:
         raise Conflict("register a goal first (POST /api/goal): the sweep samples poses around it")
     out = app.store.dataset_dir(clean["dataset"], create=True)
-
-    def run(ctx):
-        from data.collect import CollectConfig, collect_sweep
-        from studio.app import workcell_from_snapshot
-
-        wc, spec, goal = workcell_from_snapshot(snap)
-        try:
-            cfg = CollectConfig(hz=clean["hz"], shuffle_every=clean["shuffle_every"], tags=["studio-sweep"])
-            ctx.progress(0, clean["samples"], "sweep")
-            res = collect_sweep(wc, out, clean["samples"], goal, seed=clean["seed"], cfg=cfg, cancel=ctx.cancel,
-                                progress=lambda d, t, info: ctx.progress(d, t, "sweep", **info))
-        finally:
-            wc.close()
-        res["files"] = [Path(f).name for f in res["files"]]
-        res["dataset"] = clean["dataset"]
-        return res
-
-    return {**clean, "object": snap["object"]}, run
+    payload = {"params": clean, "snapshot": snap, "out_dir": str(out)}
+    return {**clean, "object": snap["object"]}, _in_process("studio.job_work:sweep", payload)
 
 
-def _torch_threads(p: _P) -> int:
+def _threads(p: _P) -> int:
     return p.int("threads", 1, 1, 64)
 
 
@@ -134,37 +133,15 @@ def _train(app, p: _P):
              "batch": p.int("batch", 16, 1, 1024), "lr": p.float("lr", 3e-4, 1e-7, 1.0),
              "init": p.name("init", None, "checkpoint name"), "width": p.int("width", 32, 8, 128),
              "out": p.name("out", None, "checkpoint name"), "seed": p.int("seed", 0, 0, 2**31 - 1),
-             "threads": _torch_threads(p), "load_after": p.bool("load_after", False)}
+             "threads": _threads(p), "load_after": p.bool("load_after", False)}
     p.done()
-    dirs = [app.store.dataset_dir(d) for d in clean["datasets"]]
-    init = app.store.checkpoint_path(clean["init"]) if clean["init"] else None
-    out_name = clean["out"] or f"{obj}-train"
-    out = app.store.checkpoint_path(out_name, must_exist=False)
-    clean["out"] = out_name
-
-    def run(ctx):
-        from data.dataset import DeltaPoseDataset
-        from policy.model import PolicyConfig
-        from policy.train import TrainConfig, train
-
-        ds = DeltaPoseDataset(dirs)
-        if len(ds) == 0:
-            raise ValueError(f"no samples in datasets {clean['datasets']}")
-        pcfg = None if init else PolicyConfig(width=clean["width"], image_size=app.cfg.image_size)
-        tcfg = TrainConfig(steps=clean["steps"], batch=clean["batch"], lr=clean["lr"], seed=clean["seed"],
-                           threads=clean["threads"], show_progress=False, resume=False,
-                           ckpt_every=max(50, clean["steps"] // 4), val_every=max(clean["steps"], 1),
-                           warmup=min(100, clean["steps"] // 10))
-        ctx.progress(0, clean["steps"], "train")
-        s = train(tcfg, pcfg, ds, out, init_ckpt=init, cancel=ctx.cancel,
-                  progress=lambda step, tot, loss, val: ctx.progress(step, tot, "train", loss=round(float(loss), 5)))
-        if clean["load_after"] and not ctx.cancel.is_set():
-            app.submit("load_policy", checkpoint=out_name)
-        return {"checkpoint": out_name, "samples": len(ds),
-                **{k: v for k, v in s.items() if k in ("steps", "steps_run", "wall_s", "final_loss",
-                                                        "samples_per_s", "cancelled", "val")}}
-
-    return clean, run
+    dirs = [str(app.store.dataset_dir(d)) for d in clean["datasets"]]
+    init = str(app.store.checkpoint_path(clean["init"])) if clean["init"] else None
+    clean["out"] = clean["out"] or f"{obj}-train"
+    out = str(app.store.checkpoint_path(clean["out"], must_exist=False))
+    payload = {"params": clean, "dirs": dirs, "init": init, "out": out, "image_size": app.cfg.image_size}
+    after = (lambda res: app.submit("load_policy", checkpoint=clean["out"])) if clean["load_after"] else None
+    return clean, _in_process("studio.job_work:train", payload, after)
 
 
 def _finetune(app, p: _P):
@@ -176,34 +153,20 @@ def _finetune(app, p: _P):
              "steps": p.int("steps", 600, 1, 200_000), "batch": p.int("batch", 32, 1, 1024),
              "lr": p.float("lr", 1e-4, 1e-7, 1.0), "eval_trials": p.int("eval_trials", 10, 1, 200),
              "eval_seed": p.int("eval_seed", 100, 0, 2**31 - 1), "skip_before": p.bool("skip_before", False),
-             "threads": _torch_threads(p), "load_after": p.bool("load_after", True)}
+             "threads": _threads(p), "load_after": p.bool("load_after", True)}
     p.done()
     if snap["goal"] is None:
         raise Conflict("register a goal first (POST /api/goal)")
-    init = app.store.checkpoint_path(clean["init"])
-    out = app.store.checkpoint_path(clean["out"], must_exist=False)
+    init = str(app.store.checkpoint_path(clean["init"]))
+    out = str(app.store.checkpoint_path(clean["out"], must_exist=False))
     spec = app.store.resolve_object(snap["object"])
+    payload = {"params": clean, "object": _obj(spec), "init": init, "out": out, "scene_seed": snap["seed"],
+               "work_dir": None}
 
     def run(ctx):
-        import torch
-
-        from policy.finetune import FinetuneConfig, finetune
-
-        work = app.store.job_dir(ctx.job.id)
-        # seed = the studio scene's seed: finetune() rebuilds and re-registers the same scene.
-        cfg = FinetuneConfig(sim_minutes=clean["sim_minutes"], wiggle_fraction=clean["wiggle_fraction"],
-                             steps=clean["steps"], batch=clean["batch"], lr=clean["lr"],
-                             eval_trials=clean["eval_trials"], eval_seed=clean["eval_seed"],
-                             seed=snap["seed"], skip_before=clean["skip_before"])
-        prev = torch.get_num_threads()
-        torch.set_num_threads(clean["threads"])
-        try:
-            res = finetune(spec, init, out, work, cfg, cancel=ctx.cancel,
-                           progress=lambda stage, d, t, info: ctx.progress(d, t, stage, **info))
-        finally:
-            torch.set_num_threads(prev)
+        payload["work_dir"] = str(app.store.job_dir(ctx.job.id))
+        res = _in_process("studio.job_work:finetune", payload)(ctx)
         res["studio_goal_error_mm"] = snap["goal"]["error_mm"]
-        res["checkpoint"] = clean["out"]
         if clean["load_after"] and not ctx.cancel.is_set():
             app.submit("load_policy", checkpoint=clean["out"])
         return res
@@ -215,45 +178,11 @@ def _eval(app, p: _P):
     obj = app.snapshot().get("object")
     clean = {"controller": p.choice("controller", "c2f", ("c2f", "direct", "oracle")),
              "trials": p.int("trials", 10, 1, 500), "seed": p.int("seed", 0, 0, 2**31 - 1),
-             "objects": p.names("objects", [obj]), "threads": _torch_threads(p)}
+             "objects": p.names("objects", [obj]), "threads": _threads(p)}
     clean["checkpoint"] = (p.name("checkpoint", _default_ckpt(app), "checkpoint name")
                            if clean["controller"] != "oracle" else p.name("checkpoint", None))
     p.done()
     specs = [app.store.resolve_object(o) for o in clean["objects"]]
-    ckpt = app.store.checkpoint_path(clean["checkpoint"]) if clean["controller"] != "oracle" else None
-
-    def run(ctx):
-        import torch
-
-        from studio.cli_policy import run_eval
-
-        prev = torch.get_num_threads()
-        torch.set_num_threads(clean["threads"])
-        try:
-            predictor = None
-            if ckpt is not None:
-                from policy.checkpoint import load_checkpoint
-                from policy.rollout import PolicyPredictor
-
-                pol, _ = load_checkpoint(ckpt)
-                predictor = PolicyPredictor(pol, seed=clean["seed"])
-            total = clean["trials"] * len(specs)
-            done = [0]
-            ctx.progress(0, total, "eval")
-
-            def on_trial(name, t, s):
-                done[0] += 1
-                ctx.progress(done[0], total, "eval", object=name, success=bool(s["success"]))
-
-            rows, trials = run_eval(specs, clean["trials"], controller=clean["controller"], predictor=predictor,
-                                    seed=clean["seed"], on_trial=on_trial, cancel=ctx.cancel)
-        finally:
-            torch.set_num_threads(prev)
-        n = sum(r["trials"] for r in rows)
-        succ = sum(r["successes"] for r in rows)
-        return {"objects": rows, "trials": n, "successes": succ,
-                "success_rate": round(succ / n, 4) if n else 0.0,
-                "trial_summaries": [{k: t[k] for k in ("object", "seed", "success", "steps", "proximity_mm")}
-                                    for t in trials]}
-
-    return clean, run
+    ckpt = str(app.store.checkpoint_path(clean["checkpoint"])) if clean["controller"] != "oracle" else None
+    payload = {"params": clean, "objects": [_obj(s) for s in specs], "checkpoint": ckpt}
+    return clean, _in_process("studio.job_work:evaluate", payload)

@@ -5,11 +5,12 @@ progress ``{done, total, fraction, stage, info}``, a result, and an append-only 
 that the API streams as server-sent events. One worker thread runs one job at a time (a
 2-core machine gains nothing from running two); the rest wait in FIFO order.
 
-Jobs never touch the studio's live Workcell: a sim job builds its own Workcell from a
-snapshot of the scene taken when it was submitted (see `studio.job_runners`). That keeps
-the live view and teleop smooth while a job runs, and makes a job reproducible from its
-parameters alone. Cancelling sets the job's `threading.Event`, which the data and policy
-layers poll between chunks; what was produced so far is kept.
+Jobs never touch the studio's live Workcell: each runs in a child process with its own
+Workcell, built from a snapshot of the scene taken when it was submitted (see
+`studio.job_runners`, `studio.job_process`). That keeps the live view and teleop smooth
+while a job runs (no GIL shared with the sim thread), and makes a job reproducible from
+its parameters alone. Cancelling sets the job's event, which the data and policy layers
+poll between chunks; what was produced so far is kept.
 """
 from __future__ import annotations
 

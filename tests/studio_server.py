@@ -1,0 +1,105 @@
+"""Test helpers for the studio: a tiny policy checkpoint and a real `studio serve`
+subprocess on free ports (shared per test module)."""
+from __future__ import annotations
+
+import json
+import os
+import socket
+import subprocess
+import sys
+import time
+import urllib.request
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+STUDIO = str(Path(sys.executable).with_name("studio"))
+
+CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--use-gl=swiftshader", "--enable-unsafe-swiftshader",
+                 "--disable-background-networking", "--disable-component-update", "--disable-sync",
+                 "--no-first-run"]
+
+
+def free_port() -> int:
+    s = socket.socket()
+    s.bind(("127.0.0.1", 0))
+    p = s.getsockname()[1]
+    s.close()
+    return p
+
+
+def tiny_checkpoint(path: Path) -> Path:
+    """An untrained, very small diffusion policy with Δp normalisation set (seconds to make)."""
+    import numpy as np
+    import torch
+
+    from policy.checkpoint import save_checkpoint
+    from policy.model import DeltaPolicy, PolicyConfig, compute_delta_stats
+
+    torch.manual_seed(0)
+    pol = DeltaPolicy(PolicyConfig(width=8, cond_dim=32, hidden=32, n_blocks=1, time_dim=16, n_samples=4,
+                                   ddim_steps=2, image_size=96))
+    rng = np.random.default_rng(0)
+    pol.set_normalization(compute_delta_stats(rng.uniform([-0.08, -0.08, -0.12, -0.7], [0.08, 0.08, 0.0, 0.7],
+                                                          size=(256, 4))))
+    return save_checkpoint(path, pol)
+
+
+class StudioServer:
+    """`studio serve` in a subprocess; `api` / `page` are base URLs."""
+
+    def __init__(self, tmp: Path, *, checkpoint: Path | None = None, headless: bool = False,
+                 host: str = "127.0.0.1", env: dict | None = None, extra: list[str] | None = None):
+        self.port, self.api_port = free_port(), free_port()
+        self.tmp = Path(tmp)
+        self.data_dir = self.tmp / "studio-data"
+        self.log_path = self.tmp / f"serve-{self.api_port}.log"
+        cmd = [STUDIO, "serve", "--host", host, "--port", str(self.port), "--api-port", str(self.api_port),
+               "--data-dir", str(self.data_dir)]
+        if checkpoint is not None:
+            cmd += ["--checkpoint", str(checkpoint)]
+        if headless:
+            cmd.append("--headless")
+        cmd += extra or []
+        e = dict(os.environ, MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"), **(env or {}))
+        self._log = open(self.log_path, "w")
+        self.proc = subprocess.Popen(cmd, stdout=self._log, stderr=subprocess.STDOUT, cwd=ROOT, env=e)
+        self.api = f"http://127.0.0.1:{self.api_port}"
+        self.page = f"http://127.0.0.1:{self.port}/"
+
+    def wait(self, timeout: float = 60.0, headers: dict | None = None) -> "StudioServer":
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            if self.proc.poll() is not None:
+                raise RuntimeError(f"studio serve exited ({self.proc.returncode}):\n{self.log()}")
+            try:
+                req = urllib.request.Request(self.api + "/api/health", headers=headers or {})
+                with urllib.request.urlopen(req, timeout=2) as r:
+                    if r.status == 200:
+                        return self
+            except OSError:
+                time.sleep(0.3)
+        raise TimeoutError(f"no /api/health within {timeout} s:\n{self.log()}")
+
+    def log(self) -> str:
+        self._log.flush()
+        return self.log_path.read_text()[-4000:]
+
+    def stop(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.terminate()
+            try:
+                self.proc.wait(10)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait(5)
+        self._log.close()
+
+
+def wait_job(client, job_id: str, timeout: float = 120.0) -> dict:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        j = client.get(f"/api/jobs/{job_id}").json()
+        if j["state"] in ("succeeded", "failed", "cancelled"):
+            return j
+        time.sleep(0.25)
+    raise TimeoutError(f"job {job_id} still {j['state']} after {timeout} s: {json.dumps(j)[:400]}")

@@ -1,0 +1,344 @@
+"""The studio's HTTP API over real HTTP against a real `studio serve` (one per module):
+every endpoint, bad requests answered 4xx with a message, and a bounded schemathesis fuzz
+of /openapi.json that must find no 5xx."""
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import httpx
+import pytest
+
+from tests.studio_server import StudioServer, tiny_checkpoint, wait_job
+
+HEX = Path(__file__).parent / "data" / "hex-12.toml"
+
+
+@pytest.fixture(scope="module")
+def server(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("studio_api")
+    ckpt = tiny_checkpoint(tmp / "tiny.safetensors")
+    s = StudioServer(tmp, checkpoint=ckpt, headless=True).wait()
+    yield s
+    s.stop()
+
+
+@pytest.fixture(scope="module")
+def api(server):
+    with httpx.Client(base_url=server.api, timeout=60.0) as c:
+        # policy loads in the background
+        for _ in range(120):
+            if c.get("/api/health").json()["policy"]["state"] != "loading":
+                break
+            time.sleep(0.25)
+        yield c
+
+
+def bad(r: httpx.Response, code: int | tuple = (400, 404, 409, 422)) -> str:
+    codes = (code,) if isinstance(code, int) else code
+    assert r.status_code in codes, (r.status_code, r.text)
+    detail = r.json()["detail"]
+    assert detail, "a refusal must say why"
+    return json.dumps(detail)
+
+
+def test_health_and_openapi(api):
+    h = api.get("/api/health").json()
+    assert h["ok"] and h["object"] == "rectangle"
+    assert h["policy"]["state"] == "ready" and h["policy"]["name"] == "tiny"
+    spec = api.get("/openapi.json").json()
+    assert len(spec["paths"]) >= 20
+    st = api.get("/api/state").json()
+    assert len(st["tcp_pose"]) == 4 and st["mode"] == "idle"
+
+
+def test_objects_and_scene(api):
+    names = {o["name"] for o in api.get("/api/objects").json()}
+    assert {"rectangle", "usb-1", "hdmi"} <= names
+    r = api.post("/api/objects", json={"toml": HEX.read_text()})
+    assert r.status_code == 201 and r.json()["name"] == "hex-12"
+    assert "hex-12" in {o["name"] for o in api.get("/api/objects").json()}
+    assert "symmetry" in bad(api.post("/api/objects", json={"toml": HEX.read_text().replace("symmetry = 6", "symmetry = -3")}), 422)
+    bad(api.post("/api/objects", json={"toml": "not toml ["}), 422)
+
+    s = api.post("/api/scene", json={"object": "hex-12", "seed": 3}).json()
+    assert s["object"] == "hex-12" and s["seed"] == 3 and s["symmetry"] == 6
+    assert api.get("/api/scene").json()["object"] == "hex-12"
+    s2 = api.post("/api/scene", json={}).json()          # next seed, same object
+    assert s2["seed"] == 4 and s2["socket_pose"] != s["socket_pose"]
+    assert api.post("/api/scene/distractors", json={"n": 2}).json()["n_distractors"] == 2
+    assert len(api.post("/api/scene/reset").json()["tcp_pose"]) == 4
+    assert api.post("/api/scene", json={"object": "rectangle", "seed": 0}).json()["object"] == "rectangle"
+
+    assert "path" in bad(api.post("/api/scene", json={"object": "../../etc/passwd"}), 400)
+    bad(api.post("/api/scene", json={"object": "no-such-object"}), 404)
+    bad(api.post("/api/scene", json={"seed": "five"}), 422)
+    bad(api.post("/api/scene", json={"seed": -1}), 422)
+    bad(api.post("/api/scene", json={"seed": 1.5}), 422)
+    bad(api.post("/api/scene", json={"distractors": 99}), 422)
+    bad(api.post("/api/scene", json={"colour": "red"}), 422)
+    bad(api.post("/api/scene/distractors", json={"n": True}), 422)
+    bad(api.post("/api/scene", content=b"{not json", headers={"content-type": "application/json"}), 422)
+
+
+def test_goal(api):
+    assert api.get("/api/goal").json()["goal"] is None
+    g = api.post("/api/goal", json={"mode": "auto"}).json()
+    assert g["error_mm"] < 1.0 and g["inserted"] and g["mode"] == "auto" and len(g["p_goal"]) == 4
+    assert api.get("/api/goal").json()["goal"]["p_goal"] == g["p_goal"]
+    c = api.post("/api/goal", json={"mode": "current"}).json()       # the plug is still seated
+    assert c["mode"] == "current" and c["error_mm"] < 2.0
+    bad(api.post("/api/goal", json={"mode": "guess"}), 422)
+    bad(api.post("/api/goal", json={"mode": 3}), 422)
+
+
+def test_teleop(api):
+    st = api.get("/api/state").json()
+    p = st["tcp_pose"]
+    tgt = {"x": p[0], "y": p[1], "z": p[2] + 0.05, "yaw": p[3], "speed": 0.1}
+    r = api.post("/api/teleop/target", json=tgt).json()
+    assert r["target"][2] == pytest.approx(p[2] + 0.05) and not r["clamped"]
+    time.sleep(1.2)
+    assert api.get("/api/state").json()["tcp_pose"][2] > p[2] + 0.03
+    assert api.post("/api/teleop/stop").json()["tcp_pose"]
+    s = api.post("/api/teleop/settings", json={"speed": 0.05, "limits": {"z": [0.0, 0.3]}}).json()
+    assert s["speed"] == 0.05 and s["limits"]["z"] == [0.0, 0.3]
+    bad(api.post("/api/teleop/settings", json={"limits": {"z": [0.3, 0.1]}}), 400)
+    bad(api.post("/api/teleop/settings", json={"limits": {"z": [0.0, 5.0]}}), 400)
+    bad(api.post("/api/teleop/target", json={**tgt, "x": 5.0}), 422)
+    bad(api.post("/api/teleop/target", json={**tgt, "x": "far"}), 422)
+    bad(api.post("/api/teleop/target", json={"x": 0.5}), 422)
+    bad(api.post("/api/teleop/target", json={**tgt, "speed": 3.0}), 422)
+    nan = json.dumps(tgt).replace(str(tgt["x"]), "NaN").encode()
+    assert b"NaN" in nan
+    bad(api.post("/api/teleop/target", content=nan, headers={"content-type": "application/json"}), 422)
+    inf = json.dumps({**tgt, "z": 1e400}).encode()
+    bad(api.post("/api/teleop/target", content=inf, headers={"content-type": "application/json"}), 422)
+
+
+def test_recording(api):
+    bad(api.post("/api/recording/stop"), 409)
+    r = api.post("/api/recording/start", json={"dataset": "teleop-rec", "tags": ["demo"]}).json()
+    assert r["active"] and r["dataset"] == "teleop-rec"
+    bad(api.post("/api/recording/start", json={}), 409)
+    g = api.get("/api/goal").json()["goal"]["p_goal"]
+    api.post("/api/teleop/target", json={"x": g[0] + 0.004, "y": g[1], "z": g[2] + 0.02, "yaw": g[3]})
+    time.sleep(1.5)
+    assert api.get("/api/recording").json()["samples"] > 0
+    out = api.post("/api/recording/stop").json()
+    assert out["samples"] >= 10 and out["files"] and not out["active"]
+    assert 12.0 <= out["rate_hz_sim"] <= 16.0
+    bad(api.post("/api/recording/start", json={"dataset": "../../etc"}), 422)
+    bad(api.post("/api/recording/start", json={"tags": [""]}), 422)
+
+
+def test_sweep_job_progress_events_cancel(api):
+    r = api.post("/api/jobs", json={"kind": "sweep", "params": {"samples": 45, "seed": 1}})
+    assert r.status_code == 201
+    jid = r.json()["id"]
+    j = wait_job(api, jid, 90)
+    assert j["state"] == "succeeded", j
+    assert j["result"]["samples"] == 45 and j["progress"]["fraction"] == 1.0
+    # the event stream of a finished job replays its events and ends
+    with api.stream("GET", f"/api/jobs/{jid}/events") as s:
+        assert s.headers["content-type"].startswith("text/event-stream")
+        body = "".join(s.iter_text())
+    events = [json.loads(line[6:]) for line in body.splitlines() if line.startswith("data: ")]
+    assert [e["state"] for e in events if e["type"] == "state"] == ["queued", "running", "succeeded"]
+    assert any(e["type"] == "progress" for e in events)
+    assert len([e for e in events if e["seq"] > events[1]["seq"]]) < len(events)
+    with api.stream("GET", f"/api/jobs/{jid}/events", params={"after": events[-2]["seq"]}) as s:
+        tail = [ln for ln in s.iter_lines() if ln.startswith("data: ")]
+    assert len(tail) == 1
+    assert any(x["id"] == jid for x in api.get("/api/jobs").json())
+
+    big = api.post("/api/jobs", json={"kind": "sweep", "params": {"samples": 50000}}).json()["id"]
+    for _ in range(100):
+        if api.get(f"/api/jobs/{big}").json()["progress"]["done"] > 0:
+            break
+        time.sleep(0.1)
+    assert api.post(f"/api/jobs/{big}/cancel").json()["id"] == big
+    j = wait_job(api, big, 30)
+    assert j["state"] == "cancelled" and 0 < j["result"]["samples"] < 50000
+
+    bad(api.post("/api/jobs", json={"kind": "dance", "params": {}}), 422)
+    bad(api.post("/api/jobs", json={"kind": "sweep", "params": {"samples": "many"}}), 400)
+    bad(api.post("/api/jobs", json={"kind": "sweep", "params": {"samples": 0}}), 400)
+    bad(api.post("/api/jobs", json={"kind": "sweep", "params": {"smaples": 10}}), 400)
+    bad(api.post("/api/jobs", json={"kind": "sweep", "params": {"dataset": "../x"}}), 400)
+    bad(api.post("/api/jobs", json={"kind": "train", "params": {"datasets": ["nope"]}}), 404)
+    bad(api.post("/api/jobs", json={"kind": "eval", "params": {"checkpoint": "../../etc/passwd"}}), 400)
+    bad(api.get("/api/jobs/0123456789ab"), 404)
+    bad(api.post("/api/jobs/0123456789ab/cancel"), 404)
+    bad(api.get("/api/jobs/0123456789ab/events"), 404)
+
+
+def test_datasets(api):
+    ds = {d["name"]: d for d in api.get("/api/datasets").json()}
+    assert ds["rectangle"]["samples"] >= 45 and ds["teleop-rec"]["episodes"] == 1
+    eps = api.get("/api/datasets/rectangle/episodes").json()
+    e = eps[0]
+    fr = api.get(f"/api/datasets/rectangle/episodes/{e['id']}/frames/2").json()
+    assert fr["n"] == e["samples"] and len(fr["delta_p_mm_deg"]) == 4
+    jpg = api.get(f"/api/datasets/rectangle/episodes/{e['id']}/frames/2/1.jpg")
+    assert jpg.headers["content-type"] == "image/jpeg" and jpg.content[:2] == b"\xff\xd8"
+    t = api.post(f"/api/datasets/rectangle/episodes/{e['id']}/tags", json={"add": ["good"]}).json()
+    assert "good" in t["tags"]
+    t = api.post(f"/api/datasets/rectangle/episodes/{e['id']}/tags", json={"add": ["bad"], "remove": ["good"]}).json()
+    assert "bad" in t["tags"] and "good" not in t["tags"]
+    # relabel against a new goal: the labels move, the files do not
+    before = fr["delta_p"]
+    api.post("/api/goal", json={"mode": "current"})
+    r = api.post("/api/datasets/rectangle/relabel", json={"episodes": [e["id"]]}).json()
+    assert r["relabelled"] == [e["id"]]
+    after = api.get(f"/api/datasets/rectangle/episodes/{e['id']}/frames/2").json()["delta_p"]
+    assert after != before
+    api.post("/api/datasets/rectangle/relabel", json={"episodes": [e["id"]], "clear": True})
+    assert api.get(f"/api/datasets/rectangle/episodes/{e['id']}/frames/2").json()["delta_p"] == before
+    # delete + undo
+    assert api.post("/api/datasets/rectangle/delete", json={"episodes": [e["id"]]}).json()["deleted"] == [e["id"]]
+    assert e["id"] not in {x["id"] for x in api.get("/api/datasets/rectangle/episodes").json()}
+    bad(api.post("/api/datasets/rectangle/delete", json={"episodes": [e["id"]]}), 409)
+    assert api.post("/api/datasets/rectangle/undo").json()["restored"] == [e["id"]]
+    assert e["id"] in {x["id"] for x in api.get("/api/datasets/rectangle/episodes").json()}
+
+    bad(api.get("/api/datasets/nope/episodes"), 404)
+    bad(api.get("/api/datasets/..%2F..%2Fetc/episodes"), (404, 422))
+    bad(api.get("/api/datasets/rectangle/episodes/deadbeef/frames/0"), 404)
+    bad(api.get(f"/api/datasets/rectangle/episodes/{e['id']}/frames/99999"), 400)
+    bad(api.get(f"/api/datasets/rectangle/episodes/{e['id']}/frames/0/2.jpg"), 422)
+    bad(api.post(f"/api/datasets/rectangle/episodes/{e['id']}/tags", json={"add": [""]}), 422)
+    bad(api.post("/api/datasets/rectangle/delete", json={"episodes": []}), 422)
+
+
+def test_run_insert_and_telemetry(api):
+    t0 = api.get("/api/telemetry").json()
+    assert t0["live"]["delta_p_true"] is not None
+    r = api.post("/api/run/insert", json={"controller": "c2f", "seed": 3, "speed": 0.0, "max_iters": 3}).json()
+    assert r["status"] == "running"
+    bad(api.post("/api/run/insert", json={"controller": "c2f"}), 409)
+    for _ in range(240):
+        run = api.get("/api/run").json()
+        if run["status"] != "running":
+            break
+        time.sleep(0.25)
+    assert run["status"] in ("success", "failure") and run["n_ticks"] >= 1
+    tel = api.get("/api/telemetry").json()
+    assert len(tel["delta_p_pred"]) == 4 and len(tel["delta_p_true"]) == 4
+    assert tel["phase"] in (1, 2, 3) and len(tel["samples"]) == 4 and len(tel["spread"]) == 4
+    # a long one can be stopped
+    api.post("/api/run/insert", json={"controller": "oracle", "speed": 1.0})
+    time.sleep(0.5)
+    assert api.post("/api/run/stop").json()["status"] in ("stopping", "aborted", "success")
+    for _ in range(40):
+        if api.get("/api/run").json()["status"] != "running":
+            break
+        time.sleep(0.25)
+    assert api.get("/api/run").json()["status"] in ("aborted", "success", "failure")
+    bad(api.post("/api/run/insert", json={"controller": "magic"}), 422)
+    bad(api.post("/api/run/insert", json={"speed": -1}), 422)
+
+
+def test_policy_and_checkpoints(api):
+    names = {c["name"] for c in api.get("/api/checkpoints").json()}
+    assert "tiny" in names
+    assert api.post("/api/policy", json={"checkpoint": "tiny"}).json()["state"] == "loading"
+    bad(api.post("/api/policy", json={"checkpoint": "missing"}), 404)
+    bad(api.post("/api/policy", json={"checkpoint": "../../etc/passwd"}), 422)
+
+
+def test_train_eval_finetune_jobs(api):
+    # tiny train on the datasets collected above
+    r = api.post("/api/jobs", json={"kind": "train", "params": {"datasets": ["rectangle"], "steps": 2, "batch": 4,
+                                                                "width": 8, "out": "t2"}}).json()
+    j = wait_job(api, r["id"], 240)
+    assert j["state"] == "succeeded", j
+    assert j["result"]["checkpoint"] == "t2"
+    r = api.post("/api/jobs", json={"kind": "eval", "params": {"controller": "oracle", "trials": 1}}).json()
+    j = wait_job(api, r["id"], 120)
+    assert j["state"] == "succeeded" and j["result"]["trials"] == 1, j
+    r = api.post("/api/jobs", json={"kind": "finetune", "params": {
+        "init": "tiny", "out": "ft", "sim_minutes": 0.05, "steps": 2, "batch": 4, "eval_trials": 1,
+        "load_after": False}}).json()
+    j = wait_job(api, r["id"], 400)
+    assert j["state"] == "succeeded", j
+    res = j["result"]
+    assert res["before"]["trials"] == 1 and res["after"]["trials"] == 1
+    assert set(res["stage_wall_s"]) >= {"register_s", "collect_s", "train_s", "eval_after_s"}
+    assert "ft" in {c["name"] for c in api.get("/api/checkpoints").json()}
+
+
+def test_control(api):
+    assert api.post("/api/control/take").json()["driver"] == "api"
+    assert api.get("/api/control").json()["driver"] == "api"
+    assert api.post("/api/control/release").json()["driver"] is None
+
+
+def test_fuzz_openapi_no_5xx(server, api):
+    """Schemathesis: positive and negative cases for every cheap operation; no 5xx."""
+    import schemathesis
+    from hypothesis import HealthCheck, given, settings
+    from hypothesis.errors import Unsatisfiable
+    from schemathesis.generation.modes import GenerationMode
+
+    schema = schemathesis.openapi.from_url(server.api + "/openapi.json")
+    skip = {("POST", "/api/jobs"), ("POST", "/api/run/insert"), ("GET", "/api/jobs/{job_id}/events")}
+    failures, n_ops, calls = [], 0, [0]
+    for res in schema.get_all_operations():
+        op = res.ok()
+        if (op.method.upper(), op.path) in skip:
+            continue
+        n_ops += 1
+        for mode in (GenerationMode.POSITIVE, GenerationMode.NEGATIVE):
+            @settings(max_examples=8, deadline=None, database=None, derandomize=True,
+                      suppress_health_check=list(HealthCheck))
+            @given(case=op.as_strategy(generation_mode=mode))
+            def check(case):
+                resp = case.call(base_url=server.api, timeout=60)
+                calls[0] += 1
+                if resp.status_code >= 500:
+                    failures.append(f"{op.method} {op.path} {mode}: {resp.status_code} {resp.text[:200]}")
+
+            try:
+                check()
+            except Unsatisfiable:       # nothing to break in an operation without inputs
+                assert mode == GenerationMode.NEGATIVE
+    assert n_ops >= 20 and calls[0] >= 8 * n_ops
+    assert not failures, "\n".join(failures[:10])
+    assert api.get("/api/health").json()["ok"]
+
+
+def test_token_required_off_loopback(tmp_path):
+    """Bound to 0.0.0.0: the API and the page (through its token gate) want the token."""
+    import asyncio
+
+    import viser
+    import websockets
+
+    s = StudioServer(tmp_path, host="0.0.0.0", env={"STUDIO_TOKEN": "s3cret-token"})
+    try:
+        s.wait(headers={"Authorization": "Bearer s3cret-token"})
+        with httpx.Client(base_url=s.api, timeout=10) as c:
+            assert c.get("/api/health").status_code == 401
+            assert c.get("/api/health", headers={"Authorization": "Bearer wrong"}).status_code == 401
+            assert c.get("/api/health", headers={"Authorization": "Bearer s3cret-token"}).status_code == 200
+            assert c.get("/api/health", params={"token": "s3cret-token"}).status_code == 200
+            assert "token" in c.get("/openapi.json").json()["detail"]
+        with httpx.Client(base_url=s.page, timeout=10) as c:
+            assert c.get("/").status_code == 401
+            r = c.get("/", params={"token": "s3cret-token"})
+            assert r.status_code == 302 and "studio_token" in r.headers["set-cookie"]
+            assert "<html" in c.get("/", headers={"Cookie": "studio_token=s3cret-token"}).text.lower()
+
+        async def ws(cookie):
+            hdr = {"Cookie": f"studio_token={cookie}"}
+            async with websockets.connect(f"ws://127.0.0.1:{s.port}", subprotocols=[f"viser-v{viser.__version__}"],
+                                          additional_headers=hdr, max_size=2**27) as w:
+                return len(await asyncio.wait_for(w.recv(), 20))
+
+        assert asyncio.run(ws("s3cret-token")) > 16
+        with pytest.raises(Exception):
+            asyncio.run(ws("wrong"))
+    finally:
+        s.stop()

@@ -1,0 +1,131 @@
+"""The studio page in real headless Chromium (Playwright, the system /usr/bin/chromium):
+the page connects, the wrist images update, Register goal changes the server's goal, a
+sweep advances its progress bar, and Insert feeds the Δp plot. One server, one page."""
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import httpx
+import pytest
+
+from tests.studio_server import CHROMIUM_ARGS, StudioServer, tiny_checkpoint
+
+pytest.importorskip("playwright.sync_api")
+if not Path("/usr/bin/chromium").exists():
+    pytest.skip("no /usr/bin/chromium", allow_module_level=True)
+
+
+@pytest.fixture(scope="module")
+def server(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("studio_browser")
+    s = StudioServer(tmp, checkpoint=tiny_checkpoint(tmp / "tiny.safetensors")).wait()
+    yield s
+    s.stop()
+
+
+@pytest.fixture(scope="module")
+def api(server):
+    with httpx.Client(base_url=server.api, timeout=60.0) as c:
+        yield c
+
+
+@pytest.fixture(scope="module")
+def page(server):
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as p:
+        b = p.chromium.launch(executable_path="/usr/bin/chromium", args=CHROMIUM_ARGS)
+        pg = b.new_page(viewport={"width": 1000, "height": 700})
+        pg.goto(server.page)
+        yield pg
+        b.close()
+
+
+def until(fn, timeout: float = 30.0, every: float = 0.25):
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        v = fn()
+        if v:
+            return v
+        time.sleep(every)
+    raise AssertionError(f"condition not met within {timeout} s")
+
+
+def tab(page, name: str) -> None:
+    page.get_by_role("tab", name=name, exact=True).click()
+    time.sleep(0.4)
+
+
+def test_page_connects(page):
+    page.get_by_text("EasyInsert Studio").first.wait_for(timeout=40_000)
+    page.get_by_role("tab", name="Goal", exact=True).wait_for(timeout=20_000)
+    assert page.title() or True
+    assert page.evaluate("() => document.querySelectorAll('canvas').length") >= 1
+
+
+def _cam_srcs(page) -> list[str]:
+    return page.evaluate("() => Array.from(document.querySelectorAll('img'))"
+                         ".filter(i => i.src.startsWith('blob:')).slice(0, 2).map(i => i.src)")
+
+
+def test_camera_images_update(page, api):
+    first = until(lambda: _cam_srcs(page) if len(_cam_srcs(page)) == 2 else None, 30)
+    p = api.get("/api/state").json()["tcp_pose"]
+    api.post("/api/teleop/target", json={"x": p[0] + 0.03, "y": p[1], "z": p[2] + 0.03, "yaw": p[3], "speed": 0.1})
+    later = until(lambda: (s := _cam_srcs(page)) and s[0] != first[0] and s[1] != first[1] and s, 15)
+    assert later != first
+    # both <img> show real pixels
+    sizes = page.evaluate("() => Array.from(document.querySelectorAll('img')).filter(i => i.src.startsWith('blob:'))"
+                          ".slice(0, 2).map(i => [i.naturalWidth, i.naturalHeight])")
+    assert all(w >= 96 and h >= 96 for w, h in sizes)
+    api.post("/api/teleop/stop")
+    api.post("/api/control/release")
+
+
+def test_register_goal_button(page, api):
+    assert api.get("/api/goal").json()["goal"] is None
+    tab(page, "Goal")
+    page.get_by_role("button", name="Register goal (auto)").click()
+    g = until(lambda: api.get("/api/goal").json()["goal"], 30)
+    assert g["mode"] == "auto" and g["error_mm"] < 1.0
+    page.get_by_text("error vs ground truth").wait_for(timeout=10_000)
+
+
+def _bar_value(page, button: str) -> float:
+    """aria-valuenow of the progress bar next to the named button (same panel)."""
+    return float(page.evaluate("""(label) => {
+        const b = Array.from(document.querySelectorAll('button')).find(x => x.textContent.trim() === label);
+        for (let e = b; e; e = e.parentElement) {
+            const bar = e.querySelector('[role=progressbar]');
+            if (bar) return bar.getAttribute('aria-valuenow');
+        }
+        return -1; }""", button))
+
+
+def test_sweep_progress_bar(page, api):
+    tab(page, "Sweep")
+    assert _bar_value(page, "Start sweep") == 0.0
+    page.get_by_role("button", name="Start sweep").click()
+    until(lambda: _bar_value(page, "Start sweep") > 0.0, 60)
+    until(lambda: _bar_value(page, "Start sweep") >= 100.0, 120)
+    jobs = api.get("/api/jobs").json()
+    assert jobs and jobs[-1]["kind"] == "sweep" and jobs[-1]["state"] == "succeeded"
+
+
+def _plot_pixels(page) -> str:
+    # the first uPlot chart's canvas (Δx): its pixels change when data arrives
+    return page.evaluate("() => { const c = document.querySelector('.u-wrap canvas'); return c ? c.toDataURL() : '' }")
+
+
+def test_insert_feeds_delta_p_plot(page, api):
+    until(lambda: api.get("/api/health").json()["policy"]["state"] == "ready", 60)
+    tab(page, "Run")
+    page.locator(".u-wrap canvas").first.wait_for(timeout=10_000)
+    before = _plot_pixels(page)
+    page.get_by_role("button", name="Insert", exact=True).click()
+    until(lambda: (api.get("/api/run").json().get("n_ticks") or 0) >= 2, 90)
+    until(lambda: _plot_pixels(page) != before, 20)
+    legend = page.locator(".u-legend").first.inner_text()
+    assert "pred" in legend and "true" in legend
+    api.post("/api/run/stop")

@@ -1,0 +1,74 @@
+"""Fine-tune panel: one click runs register → collect (sweep + wiggle) → eval before →
+train → eval after on this object (`policy.finetune`), with stage progress and the
+before/after table; the fine-tuned checkpoint is loaded for the Run panel afterwards."""
+from __future__ import annotations
+
+from web_panels.base import Panel
+from web_panels.sweep import JobTracker
+
+STAGES = ("register", "collect", "eval_before", "train", "eval_after")
+
+
+class FinetunePanel(Panel):
+    key, title = "finetune", "Fine-tune"
+
+    def build(self) -> None:
+        g = self.gui
+        g.add_markdown("One click: about 4 simulated minutes of targeted data around the goal, "
+                       "fine-tune from the chosen checkpoint, evaluate before and after (same seeds).")
+        self.init = g.add_dropdown("From checkpoint", self._ckpts() or ["generalist"])
+        self.minutes = g.add_number("Sim minutes of data", 4.0, min=0.05, max=60, step=0.5)
+        self.steps = g.add_number("Train steps", 600, min=1, max=200000, step=50)
+        self.trials = g.add_number("Eval trials", 10, min=1, max=200, step=1)
+        self.start = g.add_button("Fine-tune (one click)", color="green")
+        self.cancel = g.add_button("Cancel fine-tune", color="gray")
+        self.bar = g.add_progress_bar(0.0)
+        self.info = g.add_markdown("")
+        self.track = JobTracker(self, self.bar, self.info, "finetune")
+        self._stage_walls: dict[str, float] = {}
+
+        @self.start.on_click
+        def _(ev):
+            params = {"init": self.init.value, "sim_minutes": float(self.minutes.value),
+                      "steps": int(self.steps.value), "eval_trials": int(self.trials.value)}
+            self.ctx.start_job(ev, "finetune", params)
+
+        @self.cancel.on_click
+        def _(ev):
+            if self.track.job_id:
+                self.ctx.app.jobs.cancel(self.track.job_id)
+
+    def _ckpts(self) -> list[str]:
+        return [c["name"] for c in self.ctx.app.store.checkpoints()]
+
+    def refresh(self, snap: dict) -> None:
+        opts = tuple(self._ckpts() or ["generalist"])
+        if tuple(self.init.options) != opts:
+            self.init.options = opts
+        j = self.track.refresh()
+        if j is None:
+            self.set_if_changed(self.info, "content", "no fine-tune yet")
+            return
+        pr = j["progress"]
+        cur = pr.get("stage")
+        idx = STAGES.index(cur) if cur in STAGES else -1
+        rows = []
+        for i, s in enumerate(STAGES):
+            if j["state"] == "succeeded" or i < idx:
+                mark = "✓"
+            elif i == idx:
+                mark = f"▶ {pr['done']}/{pr['total']}" if j["state"] == "running" else j["state"]
+            else:
+                mark = ""
+            rows.append(f"| {s} | {mark} |")
+        md = f"job `{j['id']}` **{j['state']}**" + (f", {j['wall_s']:.0f} s" if j["wall_s"] else "")
+        md += "\n\n| stage | |\n|---|---|\n" + "\n".join(rows)
+        r = j.get("result")
+        if r:
+            b, a = r.get("before"), r.get("after")
+            fmt = lambda x: "—" if not x else f"{x['successes']}/{x['trials']} ({x['within_5mm']}/{x['trials']} < 5 mm)"
+            md += (f"\n\n| | success |\n|---|---|\n| before | {fmt(b)} |\n| after | {fmt(a)} |\n\n"
+                   f"stage wall s: " + ", ".join(f"{k} {v:.0f}" for k, v in r.get("stage_wall_s", {}).items()))
+        if j["error"]:
+            md += f"\n\nerror: {j['error']}"
+        self.set_if_changed(self.info, "content", md)

@@ -1,0 +1,121 @@
+"""Run panel: the Insert button; live plots of each predicted Δp component against the
+true Δp and of the controller phase; diffusion samples as ghost frames in the 3-D view
+(each sample k drawn at p ⊕ Δp_k); success or failure.
+
+Δx, Δy, Δz in mm and Δψ in degrees, in the TCP yaw frame at each iteration (SPEC §1).
+Phases: 1 coarse alignment, 2 fine vertical, 3 close contact (SPEC §6).
+"""
+from __future__ import annotations
+
+import threading
+
+import numpy as np
+
+from web_panels.base import Panel
+
+COMPONENTS = (("Δx (mm)", 1000.0), ("Δy (mm)", 1000.0), ("Δz (mm)", 1000.0), ("Δψ (deg)", 180.0 / np.pi))
+
+
+class RunPanel(Panel):
+    key, title = "run", "Run"
+
+    def build(self) -> None:
+        g = self.gui
+        self.controller = g.add_dropdown("Controller", ("c2f", "direct", "oracle"), initial_value="c2f")
+        self.seed = g.add_number("Seed", 0, min=0, max=2**31 - 1, step=1)
+        self.random_start = g.add_checkbox("Random start (eval region)", initial_value=True)
+        self.speed = g.add_slider("Speed (x real time)", min=0.5, max=10.0, step=0.5, initial_value=2.0)
+        self.insert = g.add_button("Insert", color="green")
+        self.stop = g.add_button("Stop insertion", color="red")
+        self.ghosts = g.add_checkbox("Show sample ghosts", initial_value=True)
+        self.info = g.add_markdown("")
+        self._lock = threading.Lock()
+        self._reset_data()
+        series = lambda: ({"label": "iter"}, {"label": "pred", "stroke": "#e8590c", "width": 2},
+                          {"label": "true", "stroke": "#1c7ed6", "width": 2})
+        self.plots = []
+        for i, (label, _) in enumerate(COMPONENTS):
+            self.plots.append(g.add_uplot(self._data(i), series(), title=label, height=130,
+                                          scales={"x": {"time": False}}))
+        self.phase_plot = g.add_uplot(self._phase_data(),
+                                      ({"label": "iter"}, {"label": "phase", "stroke": "#2f9e44", "width": 2}),
+                                      title="controller phase (1 coarse, 2 fine z, 3 contact)", height=110,
+                                      scales={"x": {"time": False}, "y": {"auto": False, "range": [0.5, 3.5]}})
+
+        @self.insert.on_click
+        def _(ev):
+            self.ctx.run(ev, "insert", controller=self.controller.value, seed=int(self.seed.value),
+                         random_start=bool(self.random_start.value), speed=float(self.speed.value))
+
+        @self.stop.on_click
+        def _(ev):
+            self.ctx.run(ev, "run_stop")
+
+        @self.ghosts.on_update
+        def _(ev):
+            v = self.ctx.view
+            v.show_ghosts = bool(self.ghosts.value)
+            v.samples.visible = v.show_ghosts and v.samples.visible
+            v.run_target.visible = v.show_ghosts and v.run_target.visible
+
+    def _reset_data(self) -> None:
+        self.it: list[float] = []
+        self.pred: list[list[float]] = []
+        self.true: list[list[float]] = []
+        self.phase: list[float] = []
+
+    def _data(self, i: int):
+        if not self.it:      # the viser client breaks on zero-length uPlot data: send a blank
+            return (np.array([0.0, 1.0]), np.full(2, np.nan), np.full(2, np.nan))
+        s = COMPONENTS[i][1]
+        x = np.asarray(self.it, float)
+        p = np.asarray([d[i] for d in self.pred], float) * s
+        t = np.asarray([d[i] for d in self.true], float) * s
+        return (x, p, t)
+
+    def _phase_data(self):
+        if not self.it:
+            return (np.array([0.0, 1.0]), np.full(2, np.nan))
+        return (np.asarray(self.it, float), np.asarray(self.phase, float))
+
+    def on_run_start(self, run) -> None:
+        with self._lock:
+            self._reset_data()
+            self._push()
+
+    def on_tick(self, tick: dict) -> None:
+        with self._lock:
+            self.it.append(float(tick["iteration"]))
+            self.pred.append(tick["delta_p_pred"])
+            self.true.append(tick["delta_p_true"])
+            self.phase.append(float(tick["phase"]))
+            self._push()
+
+    def _push(self) -> None:
+        with self.ctx.server.atomic():
+            for i, h in enumerate(self.plots):
+                h.data = self._data(i)
+            self.phase_plot.data = self._phase_data()
+
+    def on_run_end(self, run) -> None:
+        v = self.ctx.view
+        v.samples.visible = False
+
+    def refresh(self, snap: dict) -> None:
+        pol = snap["policy"]
+        run = snap["run"]
+        ptxt = {"none": "no checkpoint (use the oracle controller, or fine-tune / load one)",
+                "loading": f"loading `{pol['name']}`…", "ready": f"policy `{pol['name']}` ready",
+                "error": f"policy `{pol['name']}` failed to load: {pol.get('error')}"}[pol["state"]]
+        st = run.get("status", "idle")
+        badge = {"success": "**SUCCESS** (plug seated)", "failure": "**FAILURE** (not seated)",
+                 "running": "running…", "aborted": "stopped", "error": "error", "idle": "idle"}.get(st, st)
+        md = f"{ptxt}  \nrun: {badge}"
+        sm = run.get("summary")
+        if run.get("n_ticks"):
+            md += f" · {run['n_ticks']} iterations"
+        if sm:
+            md += (f"  \nproximity {sm['proximity_mm']:.1f} mm, final error {sm['final_error_mm']:.1f} mm, "
+                   f"{sm['final_yaw_error_deg']:.1f}°, {sm['sim_time_s']:.1f} s sim")
+        self.set_if_changed(self.info, "content", md)
+        self.set_if_changed(self.insert, "disabled", st == "running")
