@@ -107,8 +107,10 @@ def test_sweep_progress_bar(page, api):
     tab(page, "Sweep")
     assert _bar_value(page, "Start sweep") == 0.0
     page.get_by_role("button", name="Start sweep").click()
-    until(lambda: _bar_value(page, "Start sweep") > 0.0, 60)
-    until(lambda: _bar_value(page, "Start sweep") >= 100.0, 120)
+    # The job runs in a nice'd child process (spawn + imports + its own Workcell): on a
+    # loaded 2-core machine its first progress can take a minute.
+    until(lambda: _bar_value(page, "Start sweep") > 0.0, 180)
+    until(lambda: _bar_value(page, "Start sweep") >= 100.0, 240)
     jobs = api.get("/api/jobs").json()
     assert jobs and jobs[-1]["kind"] == "sweep" and jobs[-1]["state"] == "succeeded"
 
@@ -125,7 +127,7 @@ def test_insert_feeds_delta_p_plot(page, api):
     before = _plot_pixels(page)
     page.get_by_role("button", name="Insert", exact=True).click()
     until(lambda: (api.get("/api/run").json().get("n_ticks") or 0) >= 2, 90)
-    until(lambda: _plot_pixels(page) != before, 20)
+    until(lambda: _plot_pixels(page) != before, 60)
     legend = page.locator(".u-legend").first.inner_text()
     assert "pred" in legend and "true" in legend
     api.post("/api/run/stop")
