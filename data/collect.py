@@ -293,7 +293,7 @@ def scripted_wiggle(goal: np.ndarray, top_z: float, depth: float, rng: np.random
         r = (0.0005 if near else region.xy_m * 0.9) * rng.uniform(0, 1) ** 2
         a = rng.uniform(-math.pi, math.pi)
         off = np.array([r * math.cos(a), r * math.sin(a)])
-        yaw = rng.normal(0.0, math.radians(0.5) if near else region.yaw_rad / 2.5)
+        yaw = rng.normal(0.0, math.radians(0.5)) if near else rng.uniform(-region.yaw_rad, region.yaw_rad)
         # Mostly pressing down (on the top face, on the chamfer, or to the hole floor);
         # now and then lifting clear so the plug comes out and is pushed in again.
         z = top_z + rng.uniform(0.001, 0.004) if rng.uniform() < 0.15 else top_z - rng.uniform(0.1, 1.2) * depth

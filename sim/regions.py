@@ -59,4 +59,6 @@ class WiggleRegion:
     socket down into the hole."""
 
     xy_m: float = 0.01
-    yaw_rad: float = math.radians(8.0)
+    # +-15 deg: the first generalist, trained on wiggle yaw with sigma ~3 deg, learned
+    # "yaw ~ 0 near the socket" and failed held-out objects 6-19 deg off (docs/RESULTS.md).
+    yaw_rad: float = math.radians(15.0)
