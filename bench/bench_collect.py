@@ -43,7 +43,6 @@ def naive(wc: Workcell, goal, n: int, out: str, hz: float = 15.0) -> float:
         while got < n:
             target = box.sample(g, rng)
             target[2] = max(target[2], wc.socket_pose[2] + 0.03)
-            wc.kin.solve(target, wc.q_cmd)
             q = wc.kin.solve(target, wc.q_cmd).q
             wc.data.ctrl[:7] = q
             for _ in range(300):                    # physics step by step, render each step

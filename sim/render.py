@@ -1,9 +1,9 @@
 """Both wrist views in one offscreen pass.
 
-`mujoco.Renderer` reads the framebuffer back once per camera, and on a software
-rasteriser each read-back is a full pipeline sync (about half the cost of a 96 px view).
-`DualViewRenderer` draws the two cameras into the two halves of one framebuffer and reads
-them back with a single `mjr_readPixels`, which is the hot path of data collection.
+`DualViewRenderer` draws the two cameras into the two halves of one framebuffer (one GL
+context, one scene) and reads them back with a single `mjr_readPixels`. Measured against
+two `mujoco.Renderer` calls on llvmpipe it is pixel-identical and no faster (3.8 vs 3.6 ms
+for both 96 px views under load): read-back cost scales with pixels, not with calls.
 """
 from __future__ import annotations
 
