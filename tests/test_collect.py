@@ -187,11 +187,14 @@ def test_sigkill_mid_collection_loses_at_most_1s(tmp_path):
         line = proc.stderr.readline()
         if line.startswith("progress "):
             reported = int(line.split()[1].split("/")[0])
-            if reported >= 400:
+            # Kill mid-episode (episodes rotate every 450 samples): a kill within the first
+            # second after a rotation leaves only a header-only partial, which is quarantined
+            # and proves nothing about recovery.
+            if reported >= 200 and 100 <= reported % 450 <= 400:
                 break
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait()
-    assert reported >= 400
+    assert reported >= 200
     assert list(tmp_path.glob("*.mcap.partial")), "the live episode is left as a partial file"
     reports = recover(tmp_path)
     # The live episode is recovered; an episode opened just before the kill (header only,
