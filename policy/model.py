@@ -57,7 +57,8 @@ class PolicyConfig:
     :meth:`DeltaPolicy.predict`), ``n_samples`` (K per observation), ``clip_sample`` (bound
     on predicted x_0 in normalised units; 0 disables).
     Normalisation: ``norm`` = "minmax" (→ [-1, 1]) or "std" (zero mean, unit std).
-    Training recipe carried with the model: ``augment`` (colour/shift flags),
+    ``pool``: "avg" (global average of the encoder map) or "spatial" (the 3 x 3 map at 96 px
+    kept, flattened). Training recipe carried with the model: ``augment`` (colour/shift flags),
     ``imagenet_weights`` (path of a local torchvision-format safetensors file, or None).
     """
 
@@ -76,12 +77,15 @@ class PolicyConfig:
     norm: str = "minmax"
     augment: AugmentConfig = field(default_factory=AugmentConfig)
     imagenet_weights: str | None = None
+    pool: str = "avg"
 
     def __post_init__(self):
         if isinstance(self.augment, dict):
             self.augment = AugmentConfig(**self.augment)
         if self.head not in ("diffusion", "mse"):
             raise ValueError(f"PolicyConfig.head must be 'diffusion' or 'mse', got {self.head!r}")
+        if self.pool not in ("avg", "spatial"):
+            raise ValueError(f"PolicyConfig.pool must be 'avg' or 'spatial', got {self.pool!r}")
         if self.norm not in ("minmax", "std"):
             raise ValueError(f"PolicyConfig.norm must be 'minmax' or 'std', got {self.norm!r}")
         if not 32 <= self.image_size <= 512:
@@ -102,7 +106,7 @@ class PolicyConfig:
 
     def architecture(self) -> dict[str, Any]:
         """The fields that determine the weight tensors (must match to load/fine-tune)."""
-        return {k: getattr(self, k) for k in ("head", "width", "cond_dim", "hidden", "n_blocks", "time_dim")}
+        return {k: getattr(self, k) for k in ("head", "width", "cond_dim", "hidden", "n_blocks", "time_dim", "pool")}
 
 
 def compute_delta_stats(delta_p: np.ndarray) -> dict[str, Any]:
@@ -198,7 +202,7 @@ class DeltaPolicy(nn.Module):
     def __init__(self, cfg: PolicyConfig, norm_stats: dict[str, Any] | None = None):
         super().__init__()
         self.cfg = cfg
-        self.encoder = ResNet18GN(width=cfg.width)
+        self.encoder = ResNet18GN(width=cfg.width, pool=cfg.pool, image_size=cfg.image_size)
         feat = self.encoder.out_dim * N_VIEWS
         cond_dim = cfg.cond_dim
         self.proj = nn.Sequential(nn.Linear(feat, cond_dim), nn.LayerNorm(cond_dim), nn.Mish())

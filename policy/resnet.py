@@ -87,7 +87,7 @@ class BasicBlock(nn.Module):
 
 
 class ResNet18GN(nn.Module):
-    """ResNet18-GN trunk + global average pool.
+    """ResNet18-GN trunk + global average pool (or the flattened final map).
 
     Args:
         width: channels of the first stage (64 = standard ResNet18); stages use
@@ -97,16 +97,24 @@ class ResNet18GN(nn.Module):
         zero_init_residual: zero the last GroupNorm weight of each block so every block
             starts as identity (Goyal et al. 2017); helps from-scratch training.
 
-    ``forward``: ``(N, 3, H, W)`` float in [0, 1] → ``(N, out_dim)`` with
-    ``out_dim = 8 * width``.
+        pool: "avg" (global average, ``out_dim = 8 * width``) or "spatial" (the stride-32
+            map flattened, ``out_dim = 8 * width * ceil(image_size / 32)**2``).
+
+    ``forward``: ``(N, 3, H, W)`` float in [0, 1] → ``(N, out_dim)``.
     """
 
-    def __init__(self, width: int = 64, in_channels: int = 3, zero_init_residual: bool = True):
+    def __init__(self, width: int = 64, in_channels: int = 3, zero_init_residual: bool = True,
+                 pool: str = "avg", image_size: int = 96):
         super().__init__()
         if width < 4:
             raise ValueError(f"width must be >= 4, got {width}")
+        if pool not in ("avg", "spatial"):
+            raise ValueError(f"pool must be 'avg' or 'spatial', got {pool!r}")
         self.width = width
-        self.out_dim = 8 * width
+        self.pool = pool
+        # layer4 is at stride 32: a 96 px image leaves a 3 x 3 map.
+        self.map_hw = -(-image_size // 32)
+        self.out_dim = 8 * width * (self.map_hw ** 2 if pool == "spatial" else 1)
         self.conv1 = nn.Conv2d(in_channels, width, 7, 2, 3, bias=False)
         self.gn1 = _gn(width)
         chans = [width, 2 * width, 4 * width, 8 * width]
@@ -139,6 +147,11 @@ class ResNet18GN(nn.Module):
         x = F.relu(self.gn1(self.conv1(x)), inplace=True)
         x = F.max_pool2d(x, 3, 2, 1)
         x = self.layer4(self.layer3(self.layer2(self.layer1(x))))
+        if self.pool == "spatial":
+            # Keep the cells apart: a global average mixes the small socket's edge
+            # orientations with the table's (which rotate with the camera too), and the
+            # yaw cue is lost (measured: predicted Δψ slope ≈ 0 with "avg").
+            return torch.flatten(x, 1)
         return torch.flatten(F.adaptive_avg_pool2d(x, 1), 1)
 
 

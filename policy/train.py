@@ -465,6 +465,7 @@ def _train(tcfg, policy_cfg, dataset, out_ckpt, init_ckpt, val_dataset, progress
                 post = {"loss": f"{state['last_loss']:.4f}"}
                 if state["val"] and "mae_xy_mm" in state["val"]:
                     post["val_xy_mm"] = f"{state['val']['mae_xy_mm']:.1f}"
+                    post["val_yaw_deg"] = f"{state['val']['mae_yaw_deg']:.1f}"
                 bar.set_postfix(post)
                 if progress is not None:
                     progress(done, total, state["last_loss"], val)

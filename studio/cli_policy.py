@@ -94,7 +94,7 @@ def cmd_train(a) -> int:
         base.preload(progress=True)
     pcfg = None
     if a.init is None:
-        pcfg = PolicyConfig(head=a.head, width=a.width, image_size=a.image_size,
+        pcfg = PolicyConfig(head=a.head, width=a.width, image_size=a.image_size, pool=a.pool,
                             augment=AugmentConfig(color=not a.no_color_aug, shift_px=a.shift_px))
     tcfg = TrainConfig(steps=a.steps, batch=a.batch, lr=a.lr, device=a.device, seed=a.seed,
                        ckpt_every=a.ckpt_every, val_every=a.val_every, ship_fp16=a.fp16,
@@ -285,6 +285,8 @@ def add_commands(sub, collect_sub) -> None:
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--head", default="diffusion", choices=["diffusion", "mse"])
     s.add_argument("--width", type=int, default=32, help="ResNet18 base width (64 = standard)")
+    s.add_argument("--pool", default="spatial", choices=["spatial", "avg"],
+                   help="encoder output: the flattened 3x3 map (default) or a global average")
     s.add_argument("--image-size", type=int, default=96)
     s.add_argument("--no-color-aug", action="store_true")
     s.add_argument("--shift-px", type=int, default=2)

@@ -78,7 +78,7 @@ def _train_variant(v: Variant, data: str, steps: int, workdir: Path) -> str:
     from studio.cli import main as studio_main
 
     tag = "_".join(f"{k}-{val}" for k, val in sorted(v.train.items())) or "reference"
-    ck = workdir / f"{tag}_{steps}.safetensors"
+    ck = workdir / Path(data).name / f"{tag}_{steps}.safetensors"
     if ck.exists() and json.loads(ck.with_suffix(".json").read_text()).get("train_summary", {}).get("steps") == steps:
         return str(ck)
     args = ["train", "--data", data, "--out", str(ck), "--steps", str(steps), "--batch", "32", "--preload",
@@ -95,6 +95,27 @@ def _train_variant(v: Variant, data: str, steps: int, workdir: Path) -> str:
     if rc:
         raise RuntimeError(f"training {tag} failed ({rc})")
     return str(ck)
+
+
+def _checkpoint_val(ck: str | None) -> dict | None:
+    """The offline validation errors recorded in a checkpoint's JSON (mm / deg, by kind)."""
+    from studio.cli_policy import DEFAULT_CHECKPOINT
+
+    path = Path(ck or DEFAULT_CHECKPOINT).with_suffix(".json")
+    try:
+        return json.loads(path.read_text()).get("train_summary", {}).get("val")
+    except (OSError, ValueError):
+        return None
+
+
+def _val_line(val: dict | None) -> str:
+    if not val:
+        return ""
+    parts = [f"offline validation ({val.get('n')} held-back samples): xy {val.get('mae_xy_mm', 0):.2f} mm, "
+             f"z {val.get('mae_z_mm', 0):.2f} mm, yaw {val.get('mae_yaw_deg', 0):.2f} deg"]
+    for kind, kv in (val.get("by_kind") or {}).items():
+        parts.append(f"{kind} (n={kv['n']}): xy {kv['mae_xy_mm']:.2f} mm, yaw {kv['mae_yaw_deg']:.2f} deg")
+    return "; ".join(parts)
 
 
 def plot(name: str, title: str, variants: list[dict], path: Path) -> None:
@@ -145,19 +166,27 @@ def run_experiment(name: str, *, trials: int | None = None, checkpoint: str | No
         rows, tr = run_eval(expand_objects(v.objects.split(",")), n, controller=v.controller, predictor=pred,
                             seed=exp.seed, perturb=v.perturb, offset_cm=v.offset_cm, clearance_mm=v.clearance_mm,
                             distractors=v.distractors)
-        results.append({"label": v.label, "objects": rows, "trials": tr, "checkpoint": ck,
+        val = _checkpoint_val(ck) if v.controller != "oracle" else None
+        results.append({"label": v.label, "objects": rows, "trials": tr, "checkpoint": ck, "val": val,
                         "variant": {k: getattr(v, k) for k in v.__dataclass_fields__}, "wall_s": round(time.time() - t1, 1)})
         log(f"{name}: {v.label}: {sum(r['successes'] for r in rows)}/{sum(r['trials'] for r in rows)}")
     out = {"experiment": name, "title": exp.title, "objects": results[0]["objects"], "variants": results,
            "config": {"trials": n, "seed": exp.seed, "checkpoint": checkpoint, "train_steps": train_steps,
-                      "command": f"studio experiment {name}" + (f" --trials {trials}" if trials else ""),
+                      "data": data if any(v.train is not None for v in exp.variants) else None,
+                      "command": f"studio experiment {name}" + (f" --trials {trials}" if trials else "")
+                      + (f" --checkpoint {checkpoint}" if checkpoint else "")
+                      + (f" --data {data} --train-steps {train_steps}"
+                         if any(v.train is not None for v in exp.variants) else ""),
                       "wall_s": round(time.time() - t0, 1)},
            "trials": results[0]["trials"]}
     (OUT / f"{name}.json").write_text(json.dumps(out, indent=1, default=str))
     md = [f"# {exp.title}", "", f"`{out['config']['command']}` — {n} trials per object, seed {exp.seed}, "
           f"wall {out['config']['wall_s']} s", ""]
     for r in results:
-        md += [f"## {r['label']}", "", markdown_table(r["objects"]), ""]
+        md += [f"## {r['label']}", ""]
+        if r["variant"].get("train") is not None and r.get("val"):
+            md += [_val_line(r["val"]), ""]
+        md += [markdown_table(r["objects"]), ""]
     (OUT / f"{name}.md").write_text("\n".join(md))
     plot(name, exp.title, results, OUT / f"{name}.png")
     return out

@@ -95,6 +95,27 @@ def test_resnet18_gn_shapes_and_param_count():
         assert c % g == 0 and g >= 1
 
 
+def test_spatial_pool_keeps_where_the_features_are():
+    """pool="spatial" flattens the 3 x 3 stride-32 map at 96 px; unlike the global average
+    it tells apart two images whose content differs only by where it sits."""
+    torch.manual_seed(0)
+    m = ResNet18GN(width=8, pool="spatial", image_size=96, zero_init_residual=False).eval()
+    assert m.out_dim == 8 * 8 * 9
+    x = torch.zeros(1, 3, 96, 96)
+    x[..., 0:32, 0:32] = 1.0
+    y = torch.flip(x, dims=(-1,))
+    with torch.no_grad():
+        fx, fy = m(x), m(y)
+    assert fx.shape == (1, 8 * 8 * 9)
+    assert not torch.allclose(fx, fy, atol=1e-4)
+    with pytest.raises(ValueError, match="pool"):
+        ResNet18GN(width=8, pool="max")
+    pol = DeltaPolicy(PolicyConfig(width=8, pool="spatial"))
+    assert pol.cfg.architecture()["pool"] == "spatial"
+    with pytest.raises(ValueError, match="pool"):
+        PolicyConfig(pool="softmax")
+
+
 def test_imagenet_loader_transfers_convs_only(tmp_path):
     src = ResNet18GN(width=64)
     # Forge a torchvision-format file: BN keys with running stats, an fc layer, a prefix.
