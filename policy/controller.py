@@ -69,6 +69,9 @@ class C2FParams:
     noise_m: half-width of the uniform phase-3 perturbation (3 mm).
     noise_shared_xy: one draw for x and y (literal paper) instead of two independent ones.
     max_push_below_goal_m: optional floor on commanded z, relative to g_z (None = none).
+    yaw_noise_rad: half-width of a uniform phase-3 yaw perturbation (0 = the paper, which
+        wiggles x and y only). Not in Algorithm 1: an option for policies whose Δψ is
+        unreliable, reported as its own variant, never as the paper's controller.
     stall_to_contact: a phase-2 descent that stalled (the measured tip dropped less than
         stall_m over the last phase-2/3 iteration: it rests on the socket) continues as
         phase 3. Without it, a socket deeper than fine_z_gate_m leaves a plug resting on
@@ -86,6 +89,7 @@ class C2FParams:
     noise_m: float = 0.003
     noise_shared_xy: bool = False
     max_push_below_goal_m: float | None = None
+    yaw_noise_rad: float = 0.0
     stall_to_contact: bool = True
     stall_m: float = 0.001
     max_steps: int = 60
@@ -119,7 +123,9 @@ def c2f_step(p, delta_p, params: C2FParams, rng: np.random.Generator, *,
         ux = uy = float(rng.uniform(-params.noise_m, params.noise_m))
     else:
         ux, uy = rng.uniform(-params.noise_m, params.noise_m, size=2)
-    return np.array([g[0] + ux, g[1] + uy, z_next, g[3]]), PHASE_CONTACT
+    # Drawn only when enabled, so the paper's controller keeps its random sequence.
+    upsi = float(rng.uniform(-params.yaw_noise_rad, params.yaw_noise_rad)) if params.yaw_noise_rad > 0 else 0.0
+    return np.array([g[0] + ux, g[1] + uy, z_next, g[3] + upsi]), PHASE_CONTACT
 
 
 def direct_step(p, delta_p) -> np.ndarray:

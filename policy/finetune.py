@@ -7,7 +7,8 @@ Stages (each reported through `progress(stage, done, total, info)` and cancellab
   collect   sweep (80 %) + scripted wiggle (20 %) around that goal at 15 Hz; distractors,
             lights and table colour are re-drawn now and then, the socket never moves
   train     fine-tune from the init checkpoint (its Δp normalisation kept)
-  eval      before (init) and after (fine-tuned), same trial seeds, c2f controller
+  eval      before (init) and after (fine-tuned), same trial seeds, c2f controller, at the
+            registered socket pose (start pose and appearance re-drawn per trial)
 """
 from __future__ import annotations
 
@@ -42,6 +43,7 @@ class FinetuneConfig:
     device: str = "auto"
     threads: int = 0                  # torch CPU threads (0 = all cores)
     skip_before: bool = False         # the before-evaluation can be skipped to save time
+    eval_random_socket: bool = False  # also evaluate after with the socket moved per trial
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -99,10 +101,16 @@ def finetune(spec: ObjectSpec, init_ckpt: str | Path, out_ckpt: str | Path, work
     times["collect_s"] = round(time.time() - t, 2)
 
     # eval before (same seeds as after)
-    def evaluate(policy, stage):
+    # The paper's use: the goal is registered for this socket where it stands, so before and
+    # after are measured at that socket pose (start pose, distractors, lights and table
+    # re-drawn per trial). `eval_random_socket` adds an after-run with the socket moved to a
+    # new random pose per trial, which the targeted data never showed.
+    socket_pose = wc.socket_pose.copy()
+
+    def evaluate(policy, stage, fixed=True):
         pred = PolicyPredictor(policy, seed=cfg.eval_seed)
         rows, trials = run_eval([spec], cfg.eval_trials, controller="c2f", predictor=pred, seed=cfg.eval_seed,
-                                cancel=cancel,
+                                cancel=cancel, socket_pose=socket_pose if fixed else None,
                                 on_trial=lambda name, k, s: prog(stage, k + 1, cfg.eval_trials, {"success": s["success"]}))
         return rows[0], trials
 
@@ -132,9 +140,15 @@ def finetune(spec: ObjectSpec, init_ckpt: str | Path, out_ckpt: str | Path, work
     after, trials = evaluate(pol1, "eval_after")
     times["eval_after_s"] = round(time.time() - t, 2)
     times["total_s"] = round(sum(times.values()), 2)
+    after_random = None
+    if cfg.eval_random_socket:
+        check()
+        after_random, _ = evaluate(pol1, "eval_random_socket", fixed=False)
     result = {"object": spec.name, "goal_error_mm": goal.error_mm, "samples": r1["samples"] + r2["samples"],
               "sim_minutes": round((r1["samples"] + r2["samples"]) / 15 / 60, 2),
-              "before": before, "after": after, "stage_wall_s": times, "config": cfg.to_dict(),
+              "socket_pose": [round(float(x), 5) for x in socket_pose],
+              "before": before, "after": after, "after_random_socket": after_random,
+              "stage_wall_s": times, "config": cfg.to_dict(),
               "init_ckpt": str(init_ckpt), "out_ckpt": str(out_ckpt),
               "train": {k: v for k, v in summary.items() if k != "val_history"}}
     (work / "finetune.json").write_text(json.dumps(result, indent=1, default=str))

@@ -68,6 +68,7 @@ class RolloutConfig:
     # Baselines plan once and execute, as a motion planner fed one pose estimate does
     # (paper: FP-Insert and the direct-motion ablation). More re-plans turn them into a
     # closed-loop random search around the goal, which is a different method.
+    fixed_socket: bool = False             # keep the workcell's socket pose (fine-tuned use)
     baseline_replans: int = 0
     baseline_timeout_s: float = 4.0
 
@@ -105,7 +106,7 @@ class InsertionRollout:
         self.rng = np.random.default_rng(seed)
         self.seed = seed
         if randomize:
-            wc.randomize(self.rng)
+            wc.randomize(self.rng, socket=not self.cfg.fixed_socket)
         region = StartRegion(r_lo_m=self.cfg.offset_cm[0] / 100, r_hi_m=self.cfg.offset_cm[1] / 100)
         self.start = region.sample(wc.goal_true(), self.rng, wc.symmetry) if start is None else np.asarray(start)
         wc.teleport(self.start)

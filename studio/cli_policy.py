@@ -121,9 +121,15 @@ def load_policy(path: str | None):
 
 
 def run_eval(specs, n_trials, *, controller, predictor, seed, perturb=False, offset_cm=(3.0, 6.0),
-             clearance_mm=None, distractors=None, on_trial=None, cancel=None, c2f_overrides=None):
-    """Evaluate objects x trials with fixed seeds; the same seeds for every controller."""
+             clearance_mm=None, distractors=None, on_trial=None, cancel=None, c2f_overrides=None,
+             socket_pose=None):
+    """Evaluate objects x trials with fixed seeds; the same seeds for every controller.
+
+    socket_pose: (4,) world x, y, z, yaw to keep the socket at in every trial (the
+    registered socket of a fine-tuning run); None draws a new socket pose per trial."""
     from dataclasses import replace
+
+    import numpy as np
 
     from policy.controller import C2FParams
     from policy.rollout import InsertionRollout, RolloutConfig
@@ -137,13 +143,17 @@ def run_eval(specs, n_trials, *, controller, predictor, seed, perturb=False, off
         if distractors is not None:
             kw["distractors"] = distractors
         wc = Workcell(spec, WorkcellConfig(clearance_mm=clearance_mm, **kw), seed=seed)
+        if socket_pose is not None:
+            wc.set_socket_pose(np.asarray(socket_pose, dtype=np.float64))
         res = []
         for t in range(n_trials):
             if cancel is not None and cancel.is_set():
                 break
             trial_seed = seed * 1000 + t
             ro = InsertionRollout(wc, predictor, RolloutConfig(controller=controller, c2f=c2f, perturb=perturb,
-                                                               offset_cm=offset_cm), seed=trial_seed)
+                                                               offset_cm=offset_cm,
+                                                               fixed_socket=socket_pose is not None),
+                                  seed=trial_seed)
             s = ro.run()
             s["object"] = spec.name
             res.append(s)

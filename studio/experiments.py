@@ -30,6 +30,7 @@ class Variant:
     ddim_steps: int | None = None
     checkpoint: str | None = None         # None: the shipped generalist
     train: dict | None = None             # train a checkpoint first (ablations)
+    c2f: dict | None = None               # C2FParams overrides (variants beyond the paper)
 
 
 @dataclass
@@ -60,6 +61,12 @@ EXPERIMENTS: dict[str, Experiment] = {e.name: e for e in [
                [Variant(f"{c} mm", objects="rectangle,round-1,type-c,key", clearance_mm=c) for c in (1.0, 0.5, 0.2, 0.1)]),
     Experiment("distractors", "Success against the number of distractors (beyond the paper)",
                [Variant(f"{n} distractors", objects="rectangle,round-1,type-c,key", distractors=(n, n)) for n in (0, 4, 8)]),
+    Experiment("yaw_wiggle", "Beyond the paper: a phase-3 yaw wiggle for a policy whose yaw is weak",
+               [Variant("c2f (paper)", objects=PAPER_ABLATION_OBJECTS + ",rectangle,key"),
+                Variant("c2f + yaw wiggle ±10°", objects=PAPER_ABLATION_OBJECTS + ",rectangle,key",
+                        c2f={"yaw_noise_rad": 0.1745}),
+                Variant("c2f + yaw wiggle ±20°", objects=PAPER_ABLATION_OBJECTS + ",rectangle,key",
+                        c2f={"yaw_noise_rad": 0.349})]),
     Experiment("data_ablation", "Training data: sweep-only, wiggle-only, 12 / 50 / 100 % (Fig. 5, Table IV, Fig. 6)",
                [Variant("sweep only", objects=PAPER_ABLATION_OBJECTS, train={"kinds": "sweep"}),
                 Variant("wiggle only", objects=PAPER_ABLATION_OBJECTS, train={"kinds": "wiggle"}),
@@ -165,7 +172,7 @@ def run_experiment(name: str, *, trials: int | None = None, checkpoint: str | No
             pred = PolicyPredictor(pol, ddim_steps=v.ddim_steps, seed=exp.seed)
         rows, tr = run_eval(expand_objects(v.objects.split(",")), n, controller=v.controller, predictor=pred,
                             seed=exp.seed, perturb=v.perturb, offset_cm=v.offset_cm, clearance_mm=v.clearance_mm,
-                            distractors=v.distractors)
+                            distractors=v.distractors, c2f_overrides=v.c2f)
         val = _checkpoint_val(ck) if v.controller != "oracle" else None
         results.append({"label": v.label, "objects": rows, "trials": tr, "checkpoint": ck, "val": val,
                         "variant": {k: getattr(v, k) for k in v.__dataclass_fields__}, "wall_s": round(time.time() - t1, 1)})
@@ -212,11 +219,12 @@ def run_finetune_table(*, checkpoint: str | None, steps: int, trials: int | None
     for name in names:
         spec = resolve_object(name)
         work = ROOT / "runs" / "finetune" / name
-        cfg = FinetuneConfig(steps=steps, eval_trials=trials or 10, threads=1)
+        cfg = FinetuneConfig(steps=steps, eval_trials=trials or 10, threads=0, eval_random_socket=True)
         res = finetune(spec, init, work / f"{name}.safetensors", work, cfg)
         details.append(res)
         rows.append({"object": name, "split": spec.split, "zero_shot": res["before"]["successes"],
                      "fine_tuned": res["after"]["successes"], "trials": res["after"]["trials"],
+                     "fine_tuned_random_socket": (res.get("after_random_socket") or {}).get("successes"),
                      **{k: v for k, v in res["stage_wall_s"].items()}})
         log(f"finetune: {name}: {res['before']['successes']}/{res['before']['trials']} -> "
             f"{res['after']['successes']}/{res['after']['trials']} in {res['stage_wall_s']['total_s']} s")
@@ -227,12 +235,16 @@ def run_finetune_table(*, checkpoint: str | None, steps: int, trials: int | None
                       "wall_s": round(time.time() - t0, 1)}}
     (OUT / "finetune.json").write_text(json.dumps(out, indent=1, default=str))
     md = ["# Fine-tuning of the objects below 9/10 (Table III)", "",
-          "| object | zero-shot | fine-tuned | register s | collect s | train s | eval s (before+after) | total s |",
-          "|---|---|---|---|---|---|---|---|"]
+          "Before and after at the registered socket pose; the last column moves the socket to a new random "
+          "pose in every trial (not part of the paper's protocol).", "",
+          "| object | before | after | register s | collect s | train s | eval s (before+after) | total s "
+          "| after, random socket |",
+          "|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         md.append(f"| {r['object']} | {r['zero_shot']}/{r['trials']} | {r['fine_tuned']}/{r['trials']} | "
                   f"{r.get('register_s')} | {r.get('collect_s')} | {r.get('train_s')} | "
-                  f"{round(r.get('eval_before_s', 0) + r.get('eval_after_s', 0), 1)} | {r.get('total_s')} |")
+                  f"{round(r.get('eval_before_s', 0) + r.get('eval_after_s', 0), 1)} | {r.get('total_s')} | "
+                  f"{r.get('fine_tuned_random_socket')}/{r['trials']} |")
     (OUT / "finetune.md").write_text("\n".join(md) + "\n")
     return out
 

@@ -62,6 +62,20 @@ def test_perturbation_moves_socket_once():
     assert 0.009 <= moved <= 0.031
 
 
+def test_eval_at_a_fixed_socket_keeps_it_there():
+    """Fine-tuning is judged at the registered socket: every trial keeps that socket pose
+    while the start pose still changes; without socket_pose each trial draws a new one."""
+    from studio.cli_policy import run_eval
+
+    pose = np.array([0.52, 0.03, 0.02, 0.4])
+    spec = resolve_object("round-1")
+    _, fixed = run_eval([spec], 2, controller="oracle", predictor=None, seed=5, socket_pose=pose)
+    assert all(np.allclose(t["socket_pose"], pose, atol=1e-5) for t in fixed)
+    assert not np.allclose(fixed[0]["start"], fixed[1]["start"])
+    _, moved = run_eval([spec], 2, controller="oracle", predictor=None, seed=5)
+    assert not np.allclose(moved[0]["socket_pose"], moved[1]["socket_pose"])
+
+
 def test_mean_delta_wraps_yaw_on_symmetry_circle():
     s = np.array([[0, 0, 0, np.pi / 2 - 0.05], [0, 0, 0, -np.pi / 2 + 0.05]])
     assert abs(abs(mean_delta(s, 2)[3]) - np.pi / 2) < 0.06   # not 0: both are near ±90°

@@ -511,6 +511,10 @@ def test_controller_noise_independent_or_shared():
     # optional floor on the push below the goal
     q, _ = c2f_step(p, [0, 0, 0.005, 0], C2FParams(max_push_below_goal_m=0.002), _rng())
     assert q[2] == pytest.approx(p[2] + 0.005 - 0.002)
+    # the paper's controller never touches yaw in phase 3; the optional yaw wiggle stays in bounds
+    assert all(c2f_step(p, d, P, rng)[0][3] == p[3] for _ in range(20))
+    w = np.array([c2f_step(p, d, C2FParams(yaw_noise_rad=0.2), rng)[0][3] - p[3] for _ in range(200)])
+    assert np.abs(w).max() <= 0.2 and w.std() > 0.05
 
 
 def test_oracle_delta_noise_and_symmetry():
