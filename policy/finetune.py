@@ -34,9 +34,9 @@ StageProgress = Callable[[str, int, int, dict], None]
 class FinetuneConfig:
     sim_minutes: float = 4.0          # of targeted data at 15 Hz
     wiggle_fraction: float = 0.2
-    steps: int = 600
+    steps: int = 800
     batch: int = 32
-    lr: float = 1e-4
+    lr: float = 3e-4                  # 1e-4 left the generalist's yaw-blind features in place (measured)
     eval_trials: int = 10
     eval_seed: int = 100
     seed: int = 0
@@ -92,6 +92,12 @@ def finetune(spec: ObjectSpec, init_ckpt: str | Path, out_ckpt: str | Path, work
     n_wiggle = int(round(cfg.wiggle_fraction * n_total))
     ccfg = CollectConfig(hz=15.0, shuffle_appearance=True, shuffle_every=4)
     data_dir = work / "data"
+    if data_dir.exists() and any(data_dir.iterdir()):
+        # A previous run's data would be trained on again (new episodes take free names
+        # beside the old ones): keep it, out of the way.
+        stale = work / f"data.old-{time.strftime('%Y%m%dT%H%M%S', time.gmtime())}"
+        data_dir.rename(stale)
+        prog("collect", 0, n_total, {"moved_previous_data": str(stale)})
     r1 = collect_sweep(wc, data_dir, n_total - n_wiggle, goal, seed=cfg.seed, cfg=ccfg, cancel=cancel,
                        progress=lambda d, tot, i: prog("collect", d, n_total, {}))
     check()

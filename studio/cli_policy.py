@@ -233,7 +233,7 @@ def cmd_finetune(a) -> int:
     if not Path(str(init)).exists():
         _die(f"init checkpoint {init} not found")
     work = Path(a.work_dir or (Path(a.out).parent / f"finetune_{spec.name}"))
-    cfg = FinetuneConfig(steps=a.steps, eval_trials=a.trials, seed=a.seed, device=a.device,
+    cfg = FinetuneConfig(steps=a.steps, lr=a.lr, eval_trials=a.trials, seed=a.seed, device=a.device,
                          sim_minutes=a.sim_minutes, skip_before=a.skip_before)
     last = {"stage": None}
 
@@ -259,12 +259,15 @@ def cmd_finetune(a) -> int:
 
 
 def add_commands(sub, collect_sub) -> None:
+    from policy.finetune import FinetuneConfig
+
     s = sub.add_parser("finetune", help="register goal, collect ~4 sim minutes, fine-tune, evaluate")
     s.add_argument("--object", required=True)
     s.add_argument("--init", default=None, help=f"default: {DEFAULT_CHECKPOINT.relative_to(ROOT)}")
     s.add_argument("--out", required=True)
     s.add_argument("--work-dir", default=None)
-    s.add_argument("--steps", type=int, default=600)
+    s.add_argument("--steps", type=int, default=FinetuneConfig.steps)
+    s.add_argument("--lr", type=float, default=FinetuneConfig.lr)
     s.add_argument("--trials", type=int, default=10)
     s.add_argument("--sim-minutes", type=float, default=4.0)
     s.add_argument("--skip-before", action="store_true")

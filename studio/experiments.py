@@ -250,9 +250,11 @@ def run_finetune_table(*, checkpoint: str | None, steps: int, trials: int | None
 
 
 def cmd_experiment(a) -> int:
+    from policy.finetune import FinetuneConfig
+
     if a.name == "finetune":
         OUT.mkdir(parents=True, exist_ok=True)
-        out = run_finetune_table(checkpoint=a.checkpoint, steps=a.train_steps if a.train_steps != 1500 else 600,
+        out = run_finetune_table(checkpoint=a.checkpoint, steps=a.train_steps if a.train_steps != 1500 else FinetuneConfig.steps,
                                  trials=a.trials, objects=a.objects,
                                  log=lambda m: print(m, file=sys.stderr, flush=True))
         print(json.dumps({"experiment": "finetune", "rows": out["rows"]}))

@@ -3,6 +3,7 @@ train → eval after on this object (`policy.finetune`), with stage progress and
 before/after table; the fine-tuned checkpoint is loaded for the Run panel afterwards."""
 from __future__ import annotations
 
+from policy.finetune import FinetuneConfig
 from web_panels.base import Panel
 from web_panels.sweep import JobTracker
 
@@ -18,7 +19,7 @@ class FinetunePanel(Panel):
                        "fine-tune from the chosen checkpoint, evaluate before and after (same seeds).")
         self.init = g.add_dropdown("From checkpoint", self._ckpts() or ["generalist"])
         self.minutes = g.add_number("Sim minutes of data", 4.0, min=0.05, max=60, step=0.5)
-        self.steps = g.add_number("Train steps", 600, min=1, max=200000, step=50)
+        self.steps = g.add_number("Train steps", FinetuneConfig.steps, min=1, max=200000, step=50)
         self.trials = g.add_number("Eval trials", 10, min=1, max=200, step=1)
         self.start = g.add_button("Fine-tune (one click)", color="green")
         self.cancel = g.add_button("Cancel fine-tune", color="gray")
