@@ -154,10 +154,12 @@ def test_sweep_job_progress_events_cancel(api):
     assert any(x["id"] == jid for x in api.get("/api/jobs").json())
 
     big = api.post("/api/jobs", json={"kind": "sweep", "params": {"samples": 50000}}).json()["id"]
-    for _ in range(100):
-        if api.get(f"/api/jobs/{big}").json()["progress"]["done"] > 0:
-            break
+    # The job starts in a child process and registers its goal first: on a loaded 2-core
+    # machine the first sample can take well over 10 s.
+    t0 = time.time()
+    while api.get(f"/api/jobs/{big}").json()["progress"]["done"] == 0 and time.time() - t0 < 90:
         time.sleep(0.1)
+    assert api.get(f"/api/jobs/{big}").json()["progress"]["done"] > 0, "the big sweep never started"
     assert api.post(f"/api/jobs/{big}/cancel").json()["id"] == big
     j = wait_job(api, big, 30)
     assert j["state"] == "cancelled" and 0 < j["result"]["samples"] < 50000

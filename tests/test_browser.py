@@ -111,6 +111,9 @@ def test_sweep_progress_bar(page, api):
     # loaded 2-core machine its first progress can take a minute.
     until(lambda: _bar_value(page, "Start sweep") > 0.0, 180)
     until(lambda: _bar_value(page, "Start sweep") >= 100.0, 240)
+    # The bar fills with the last sample; the job turns "succeeded" only after its
+    # episode file is closed and indexed, a moment later.
+    until(lambda: api.get("/api/jobs").json()[-1]["state"] != "running", 60)
     jobs = api.get("/api/jobs").json()
     assert jobs and jobs[-1]["kind"] == "sweep" and jobs[-1]["state"] == "succeeded"
 
