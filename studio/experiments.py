@@ -104,6 +104,12 @@ def _train_variant(v: Variant, data: str, steps: int, workdir: Path) -> str:
     return str(ck)
 
 
+def _write_json_atomic(path: Path, obj: dict) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(json.dumps(obj, indent=1, default=str))
+    tmp.replace(path)
+
+
 def _checkpoint_val(ck: str | None) -> dict | None:
     """The offline validation errors recorded in a checkpoint's JSON (mm / deg, by kind)."""
     from studio.cli_policy import DEFAULT_CHECKPOINT
@@ -177,7 +183,14 @@ def run_experiment(name: str, *, trials: int | None = None, checkpoint: str | No
         results.append({"label": v.label, "objects": rows, "trials": tr, "checkpoint": ck, "val": val,
                         "variant": {k: getattr(v, k) for k in v.__dataclass_fields__}, "wall_s": round(time.time() - t1, 1)})
         log(f"{name}: {v.label}: {sum(r['successes'] for r in rows)}/{sum(r['trials'] for r in rows)}")
-    out = {"experiment": name, "title": exp.title, "objects": results[0]["objects"], "variants": results,
+        if len(results) < len(exp.variants):
+            # Long tables (the retraining ablations) keep what finished if stopped.
+            _write_json_atomic(OUT / f"{name}.json",
+                               {"experiment": name, "title": exp.title, "complete": False,
+                                "objects": results[0]["objects"], "variants": results,
+                                "config": {"trials": n, "seed": exp.seed, "checkpoint": checkpoint,
+                                           "train_steps": train_steps, "data": data}})
+    out = {"experiment": name, "complete": True, "title": exp.title, "objects": results[0]["objects"], "variants": results,
            "config": {"trials": n, "seed": exp.seed, "checkpoint": checkpoint, "train_steps": train_steps,
                       "data": data if any(v.train is not None for v in exp.variants) else None,
                       "command": f"studio experiment {name}" + (f" --trials {trials}" if trials else "")
@@ -186,7 +199,7 @@ def run_experiment(name: str, *, trials: int | None = None, checkpoint: str | No
                          if any(v.train is not None for v in exp.variants) else ""),
                       "wall_s": round(time.time() - t0, 1)},
            "trials": results[0]["trials"]}
-    (OUT / f"{name}.json").write_text(json.dumps(out, indent=1, default=str))
+    _write_json_atomic(OUT / f"{name}.json", out)
     md = [f"# {exp.title}", "", f"`{out['config']['command']}` — {n} trials per object, seed {exp.seed}, "
           f"wall {out['config']['wall_s']} s", ""]
     for r in results:
