@@ -105,9 +105,9 @@ def _train_variant(v: Variant, data: str, steps: int, workdir: Path) -> str:
 
 
 def _write_json_atomic(path: Path, obj: dict) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(json.dumps(obj, indent=1, default=str))
-    tmp.replace(path)
+    from policy.checkpoint import atomic_write_bytes
+
+    atomic_write_bytes(path, json.dumps(obj, indent=1, default=str).encode())
 
 
 def _checkpoint_val(ck: str | None) -> dict | None:
