@@ -4,7 +4,9 @@ Each item (docs/INTERFACES.md)::
 
     {"images": uint8 tensor (2, 3, H, W)   # cam 0 "wrist_a", cam 1 "wrist_b", RGB
      "delta_p": float32 tensor (4,)        # p_goal ⊖ T_world_tcp, m / rad, TCP yaw frame
-     "contact": bool, "kind": str}
+     "contact": bool, "kind": str,
+     "yaw_observable": bool}               # False for round pairs (symmetry 0), whose Δψ
+                                           # label is 0 by definition (SPEC §1)
 
 Labels come from the index's cached sample tables and the effective goal (override if
 one was set, see `DatasetIndex.set_goal`), computed once at construction with
@@ -79,7 +81,7 @@ class DeltaPoseDataset(Dataset):
                 raise ValueError(f"unknown filter key(s) {sorted(bad)}; allowed: {sorted(_FILTER_KEYS)}")
         self.image_size = _norm_size(image_size)
         self.episodes: list[EpisodeRow] = []
-        paths, chunks, locs, dps, contacts, eps, idx = [], [], [], [], [], [], []
+        paths, chunks, locs, dps, contacts, eps, idx, yaw_obs = [], [], [], [], [], [], [], []
         sizes = set()
         for d in dirs:
             with DatasetIndex(d, refresh=refresh) as ix:
@@ -98,6 +100,7 @@ class DeltaPoseDataset(Dataset):
                     locs.append(tab.img)
                     dps.append(ominus(row.p_goal, tab.T_world_tcp, row.symmetry).astype(np.float32))
                     contacts.append(tab.contact)
+                    yaw_obs.append(np.full(n, row.symmetry != 0))
                     eps.append(np.full(n, k, dtype=np.int32))
                     idx.append(np.arange(n, dtype=np.int32))
                     sizes.add(tuple(EpisodeMeta.from_json(tab.meta_json).image_size))
@@ -111,6 +114,7 @@ class DeltaPoseDataset(Dataset):
         self._locs = cat(locs, (0, 2, 3), np.int64)
         self._delta_p = cat(dps, (0, 4), np.float32)
         self._contact = cat(contacts, (0,), bool)
+        self._yaw_observable = cat(yaw_obs, (0,), bool)
         self.episode_of = cat(eps, (0,), np.int32)
         self.sample_in_episode = cat(idx, (0,), np.int32)
         self._images: np.ndarray | None = None
@@ -224,7 +228,8 @@ class DeltaPoseDataset(Dataset):
         else:
             imgs = torch.from_numpy(np.ascontiguousarray(self._decode(i).transpose(0, 3, 1, 2)))
         return {"images": imgs, "delta_p": torch.from_numpy(self._delta_p[i].copy()),
-                "contact": bool(self._contact[i]), "kind": self._kinds[int(self.episode_of[i])]}
+                "contact": bool(self._contact[i]), "kind": self._kinds[int(self.episode_of[i])],
+                "yaw_observable": bool(self._yaw_observable[i])}
 
     # -- lifecycle ------------------------------------------------------------------------
     def close(self) -> None:

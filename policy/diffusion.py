@@ -78,14 +78,17 @@ class NoiseSchedule(nn.Module):
         return a.sqrt() * x0 + (1 - a).sqrt() * noise
 
     def loss(self, denoiser: Denoiser, x0: torch.Tensor, cond: torch.Tensor,
-             generator: torch.Generator | None = None) -> torch.Tensor:
-        """Epsilon-prediction MSE with t ~ U{0..T-1}. x0: (N, D) normalised; cond: (N, C)."""
+             generator: torch.Generator | None = None, weight: torch.Tensor | None = None) -> torch.Tensor:
+        """Epsilon-prediction MSE with t ~ U{0..T-1}. x0: (N, D) normalised; cond: (N, C).
+        weight: optional (N, D) per-element weights (0 drops a term); the loss is their
+        weighted mean."""
         n = x0.shape[0]
         t = torch.randint(0, self.train_steps, (n,), generator=generator, device=x0.device)
         noise = torch.randn(x0.shape, generator=generator, device=x0.device, dtype=x0.dtype)
         xt = self.add_noise(x0, noise, t)
         eps = denoiser(xt, t, cond)
-        return torch.mean((eps.float() - noise) ** 2)
+        se = (eps.float() - noise) ** 2
+        return torch.mean(se) if weight is None else (se * weight).sum() / weight.sum().clamp_min(1.0)
 
     # -- sampling helpers ------------------------------------------------------------------
     def _x0_eps(self, xt: torch.Tensor, eps: torch.Tensor, t: int) -> tuple[torch.Tensor, torch.Tensor]:

@@ -267,9 +267,12 @@ class DeltaPolicy(nn.Module):
             return self.proj(f)
 
     # -- training ----------------------------------------------------------------------------
-    def loss(self, x: torch.Tensor, delta_p: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
+    def loss(self, x: torch.Tensor, delta_p: torch.Tensor, generator: torch.Generator | None = None,
+             yaw_weight: torch.Tensor | None = None) -> torch.Tensor:
         """Training loss on (augmented) float images (B, 2, 3, S, S) and true Δp (B, 4) m/rad.
-        Diffusion: ε-MSE at a random timestep; mse: MSE of the normalised Δp."""
+        Diffusion: ε-MSE at a random timestep; mse: MSE of the normalised Δp.
+        yaw_weight: (B,) weight of each sample's Δψ term (0 drops it: round pairs; the
+        x, y, z terms keep weight 1); None = all 1."""
         self._require_norm()
         cond = self.encode(x)
         z0 = self.normalize(delta_p.to(cond.device, torch.float32))
@@ -277,9 +280,14 @@ class DeltaPolicy(nn.Module):
         # normalised units (~1e-2) would lose most of their bits in bf16.
         with torch.autocast(device_type=cond.device.type, enabled=False):
             cond = cond.float()
+            w = None
+            if yaw_weight is not None:
+                w = torch.ones_like(z0)
+                w[:, 3] = yaw_weight.to(z0.device, z0.dtype)
             if self.cfg.head == "diffusion":
-                return self.schedule.loss(self.head, z0, cond, generator)
-            return torch.mean((self.head(cond).float() - z0) ** 2)
+                return self.schedule.loss(self.head, z0, cond, generator, weight=w)
+            se = (self.head(cond).float() - z0) ** 2
+            return torch.mean(se) if w is None else (se * w).sum() / w.sum()
 
     # -- inference ---------------------------------------------------------------------------
     @torch.no_grad()

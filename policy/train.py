@@ -80,6 +80,13 @@ class TrainConfig:
     renormalize: when fine-tuning, recompute the Δp normalisation from the new data.
     max_wall_s: stop (saving everything) after this many seconds of this call (0 = no limit).
     show_progress: draw the tqdm bar.
+    mask_round_yaw: drop the Δψ term of the loss for samples whose pair is round
+        (``yaw_observable`` False): their label is 0 by definition, yet the square socket
+        housing shows the yaw, so the label contradicts the image. Trained on, those
+        samples teach "yaw is 0 unless this plug is one I know", which does not transfer
+        to unseen plugs.
+    yaw_weight: weight of the Δψ loss term relative to x, y, z (the socket's yaw is a
+        small cue next to its position, and is learnt last).
     """
 
     steps: int = 2000
@@ -108,6 +115,8 @@ class TrainConfig:
     renormalize: bool = False
     max_wall_s: float = 0.0
     show_progress: bool = True
+    mask_round_yaw: bool = True
+    yaw_weight: float = 1.0
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -120,7 +129,8 @@ class TrainConfig:
 
 # Fields whose change makes a resumed run a different run (refused instead of silently mixed).
 _RESUME_LOCKED = ("batch", "lr", "weight_decay", "warmup", "min_lr_frac", "grad_clip", "ema",
-                  "ema_decay", "seed", "val_fraction", "val_block")
+                  "ema_decay", "seed", "val_fraction", "val_block", "mask_round_yaw",
+                  "yaw_weight")
 
 
 def resolve_device(spec: str) -> torch.device:
@@ -217,7 +227,18 @@ def _collate(items: list[dict[str, Any]]) -> dict[str, Any]:
     keep = [{k: it[k] for k in ("images", "delta_p") if k in it} for it in items]
     out = default_collate(keep)
     out["kind"] = [str(it.get("kind", "")) for it in items]
+    out["yaw_observable"] = torch.tensor([bool(it.get("yaw_observable", True)) for it in items])
     return out
+
+
+def _yaw_weights(batch: dict[str, Any], tcfg: "TrainConfig", dev: torch.device) -> torch.Tensor | None:
+    """(B,) weight of each sample's Δψ loss term, or None when every weight is 1."""
+    if not tcfg.mask_round_yaw and tcfg.yaw_weight == 1.0:
+        return None
+    w = torch.full((len(batch["kind"]),), float(tcfg.yaw_weight), device=dev)
+    if tcfg.mask_round_yaw:
+        w = w * batch["yaw_observable"].to(dev, torch.float32)
+    return w
 
 
 def _param_groups(model: torch.nn.Module, wd: float) -> list[dict[str, Any]]:
@@ -246,7 +267,8 @@ def validate(policy: DeltaPolicy, dataset: Dataset, indices: Sequence[int] | Non
     Returns ``{"n", "mae_x_mm", "mae_y_mm", "mae_z_mm", "mae_yaw_deg", "mae_xy_mm"
     (mean Euclidean xy error), "spread_xy_mm" (mean sample std, diffusion only), "by_kind":
     {kind: {"n", "mae_xy_mm", "mae_z_mm", "mae_yaw_deg"}}}``. Yaw errors are not re-wrapped
-    (the policy does not know the symmetry order).
+    (the policy does not know the symmetry order), and they count only samples whose yaw
+    is observable (not round pairs, whose label is 0 by definition; None when there are none).
     """
     if indices is None:
         indices = range(len(dataset))
@@ -255,7 +277,7 @@ def validate(policy: DeltaPolicy, dataset: Dataset, indices: Sequence[int] | Non
         return {"n": 0}
     dev = policy.device
     gen = torch.Generator(device=dev).manual_seed(seed)
-    errs, spreads, kinds = [], [], []
+    errs, spreads, kinds, yaw_obs = [], [], [], []
     # A private generator: DataLoader otherwise draws its worker base seed from the global RNG.
     loader = DataLoader(sub, batch_size=batch, shuffle=False, num_workers=num_workers, collate_fn=_collate,
                         generator=torch.Generator().manual_seed(seed))
@@ -264,13 +286,19 @@ def validate(policy: DeltaPolicy, dataset: Dataset, indices: Sequence[int] | Non
         errs.append((s.mean(1) - b["delta_p"].double()).abs())
         spreads.append(s.std(1, unbiased=False) if s.shape[1] > 1 else torch.zeros_like(s[:, 0]))
         kinds.extend(b["kind"])
+        yaw_obs.append(b["yaw_observable"])
     e = torch.cat(errs).numpy()
+    yo = torch.cat(yaw_obs).numpy().astype(bool)
     sp = torch.cat(spreads).numpy()
     exy = np.hypot(e[:, 0], e[:, 1]) * 1000
 
+    def yaw_mae(mask: np.ndarray) -> float:
+        m = mask & yo
+        return float(np.degrees(e[m, 3]).mean()) if m.any() else None
+
     def summary(mask: np.ndarray) -> dict[str, float]:
         return {"n": int(mask.sum()), "mae_xy_mm": float(exy[mask].mean()),
-                "mae_z_mm": float(e[mask, 2].mean() * 1000), "mae_yaw_deg": float(np.degrees(e[mask, 3]).mean())}
+                "mae_z_mm": float(e[mask, 2].mean() * 1000), "mae_yaw_deg": yaw_mae(mask)}
 
     kinds_arr = np.asarray(kinds)
     return {
@@ -278,7 +306,7 @@ def validate(policy: DeltaPolicy, dataset: Dataset, indices: Sequence[int] | Non
         "mae_x_mm": float(e[:, 0].mean() * 1000),
         "mae_y_mm": float(e[:, 1].mean() * 1000),
         "mae_z_mm": float(e[:, 2].mean() * 1000),
-        "mae_yaw_deg": float(np.degrees(e[:, 3]).mean()),
+        "mae_yaw_deg": yaw_mae(np.ones(len(e), bool)),
         "mae_xy_mm": float(exy.mean()),
         "spread_xy_mm": float(np.hypot(sp[:, 0], sp[:, 1]).mean() * 1000),
         "by_kind": {k: summary(kinds_arr == k) for k in sorted(set(kinds))},
@@ -445,7 +473,8 @@ def _train(tcfg, policy_cfg, dataset, out_ckpt, init_ckpt, val_dataset, progress
             x = augment(imgs, pcfg.augment, gen)
             x = model.preprocess(x)
             with torch.autocast(device_type=dev.type, dtype=torch.bfloat16, enabled=use_amp):
-                loss = model.loss(x, batch["delta_p"].to(dev, non_blocking=True), gen)
+                loss = model.loss(x, batch["delta_p"].to(dev, non_blocking=True), gen,
+                                  yaw_weight=_yaw_weights(batch, tcfg, dev))
             opt.zero_grad(set_to_none=True)
             loss.backward()
             if tcfg.grad_clip > 0:
@@ -465,7 +494,8 @@ def _train(tcfg, policy_cfg, dataset, out_ckpt, init_ckpt, val_dataset, progress
                 post = {"loss": f"{state['last_loss']:.4f}"}
                 if state["val"] and "mae_xy_mm" in state["val"]:
                     post["val_xy_mm"] = f"{state['val']['mae_xy_mm']:.1f}"
-                    post["val_yaw_deg"] = f"{state['val']['mae_yaw_deg']:.1f}"
+                    if state["val"]["mae_yaw_deg"] is not None:
+                        post["val_yaw_deg"] = f"{state['val']['mae_yaw_deg']:.1f}"
                 bar.set_postfix(post)
                 if progress is not None:
                     progress(done, total, state["last_loss"], val)

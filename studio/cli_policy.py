@@ -98,7 +98,8 @@ def cmd_train(a) -> int:
                             augment=AugmentConfig(color=not a.no_color_aug, shift_px=a.shift_px))
     tcfg = TrainConfig(steps=a.steps, batch=a.batch, lr=a.lr, device=a.device, seed=a.seed,
                        ckpt_every=a.ckpt_every, val_every=a.val_every, ship_fp16=a.fp16,
-                       max_wall_s=a.max_wall_s, renormalize=False, threads=a.threads)
+                       max_wall_s=a.max_wall_s, renormalize=False, threads=a.threads,
+                       yaw_weight=a.yaw_weight)
     try:
         summary = train(tcfg, pcfg, ds, a.out, init_ckpt=a.init)
     except (ValueError, RuntimeError) as e:
@@ -302,6 +303,8 @@ def add_commands(sub, collect_sub) -> None:
                    help="encoder output: the flattened 3x3 map (default) or a global average")
     s.add_argument("--image-size", type=int, default=96)
     s.add_argument("--no-color-aug", action="store_true")
+    s.add_argument("--yaw-weight", type=float, default=1.0,
+                   help="weight of the Δψ loss term relative to x, y, z (default 1)")
     s.add_argument("--shift-px", type=int, default=2)
     s.add_argument("--kinds", default=None, help="only these episode kinds, e.g. sweep")
     s.add_argument("--fraction", type=float, default=1.0, help="use this fraction of the episodes")

@@ -121,13 +121,17 @@ def _checkpoint_val(ck: str | None) -> dict | None:
         return None
 
 
+def _deg(v: float | None) -> str:
+    return "n/a" if v is None else f"{v:.2f} deg"
+
+
 def _val_line(val: dict | None) -> str:
     if not val:
         return ""
     parts = [f"offline validation ({val.get('n')} held-back samples): xy {val.get('mae_xy_mm', 0):.2f} mm, "
-             f"z {val.get('mae_z_mm', 0):.2f} mm, yaw {val.get('mae_yaw_deg', 0):.2f} deg"]
+             f"z {val.get('mae_z_mm', 0):.2f} mm, yaw {_deg(val.get('mae_yaw_deg'))}"]
     for kind, kv in (val.get("by_kind") or {}).items():
-        parts.append(f"{kind} (n={kv['n']}): xy {kv['mae_xy_mm']:.2f} mm, yaw {kv['mae_yaw_deg']:.2f} deg")
+        parts.append(f"{kind} (n={kv['n']}): xy {kv['mae_xy_mm']:.2f} mm, yaw {_deg(kv['mae_yaw_deg'])}")
     return "; ".join(parts)
 
 

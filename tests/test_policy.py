@@ -443,6 +443,55 @@ def test_validate_reports_mm_and_degrees():
     assert 1.0 < v["mae_x_mm"] < 200 and 0.5 < v["mae_yaw_deg"] < 90
 
 
+def test_round_pairs_drop_only_the_yaw_term():
+    """yaw_weight=0 makes the (mse) loss blind to that sample's Δψ label, and to nothing else."""
+    m = normed_policy(tiny_cfg("mse"))
+    ds = Squares(4)
+    x = m.preprocess(torch.stack([ds[i]["images"] for i in range(4)]))
+    d = torch.from_numpy(ds.all_delta_p()).clone()
+    mask = torch.tensor([True, False, True, False])
+
+    def loss(delta):
+        return float(m.loss(x, delta, torch.Generator().manual_seed(0), yaw_weight=mask.float()))
+
+    d_yaw = d.clone()
+    d_yaw[~mask, 3] += 0.4                 # change only the masked samples' yaw
+    d_obs = d.clone()
+    d_obs[mask, 3] += 0.4                  # change an observable sample's yaw
+    d_xy = d.clone()
+    d_xy[~mask, 0] += 0.02                 # change a masked sample's x
+    assert loss(d_yaw) == pytest.approx(loss(d), abs=1e-6)
+    assert abs(loss(d_obs) - loss(d)) > 1e-4 and abs(loss(d_xy) - loss(d)) > 1e-4
+
+
+def test_diffusion_loss_weights_are_a_weighted_mean_of_eps_errors():
+    """The ε-loss with weights is Σ w·(ε̂ − ε)² / Σ w over the very noise it drew."""
+    sched = NoiseSchedule(100)
+    x0, cond = torch.randn(6, 4), torch.randn(6, 3)
+    zero = lambda xt, t, c: torch.zeros_like(xt)  # ε̂ = 0: the loss is the noise's own energy
+    w = torch.ones(6, 4)
+    w[::2, 3] = 0.0
+    got = float(sched.loss(zero, x0, cond, torch.Generator().manual_seed(3), weight=w))
+    g = torch.Generator().manual_seed(3)
+    torch.randint(0, 100, (6,), generator=g)
+    noise = torch.randn(6, 4, generator=g)
+    assert got == pytest.approx(float((noise ** 2 * w).sum() / w.sum()), rel=1e-6)
+    assert got != pytest.approx(float((noise ** 2).mean()), rel=1e-3)
+
+
+def test_validate_yaw_error_counts_only_observable_samples():
+    class Half(Squares):
+        def __getitem__(self, i):
+            return {**super().__getitem__(i), "yaw_observable": i % 2 == 0}
+
+    m = normed_policy(tiny_cfg("mse"))
+    ds = Half(20)
+    v = validate(m, ds, range(20), batch=8)
+    pred = m.predict(torch.stack([ds[i]["images"] for i in range(20)]))[:, 0, 3].double().numpy()
+    err = np.degrees(np.abs(pred - ds.all_delta_p()[:, 3]))
+    assert v["mae_yaw_deg"] == pytest.approx(err[::2].mean(), rel=1e-4)
+
+
 # ------------------------------------------------------------------ controller
 P = C2FParams()
 
