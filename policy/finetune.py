@@ -44,6 +44,7 @@ class FinetuneConfig:
     threads: int = 0                  # torch CPU threads (0 = all cores)
     skip_before: bool = False         # the before-evaluation can be skipped to save time
     eval_random_socket: bool = False  # also evaluate after with the socket moved per trial
+    yaw_weight: float = 4.0           # weight of the Δψ loss term, as in the generalist's last stage
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -56,7 +57,7 @@ class Cancelled(Exception):
 def finetune(spec: ObjectSpec, init_ckpt: str | Path, out_ckpt: str | Path, work_dir: str | Path,
              cfg: FinetuneConfig | None = None, *, progress: StageProgress | None = None,
              cancel: threading.Event | None = None, image_size: int | None = None) -> dict:
-    from policy.checkpoint import load_checkpoint
+    from policy.checkpoint import atomic_write_bytes, load_checkpoint, read_meta
     from policy.rollout import PolicyPredictor
     from policy.train import TrainConfig, train
     from data.dataset import DeltaPoseDataset
@@ -134,7 +135,8 @@ def finetune(spec: ObjectSpec, init_ckpt: str | Path, out_ckpt: str | Path, work
     ds.extra_recipe = {"finetune_of": str(init_ckpt), "object": spec.name, "goal": goal.to_dict()}
     tcfg = TrainConfig(steps=cfg.steps, batch=cfg.batch, lr=cfg.lr, warmup=min(50, cfg.steps // 10),
                        device=cfg.device, seed=cfg.seed, ckpt_every=max(50, cfg.steps // 4), threads=cfg.threads,
-                       val_every=cfg.steps, show_progress=False, resume=False)
+                       val_every=cfg.steps, show_progress=False, resume=False,
+                       yaw_weight=cfg.yaw_weight)
     summary = train(tcfg, None, ds, out_ckpt, init_ckpt=init_ckpt, cancel=cancel,
                     progress=lambda step, tot, loss, val: prog("train", step, tot, {"loss": round(float(loss), 4)}))
     times["train_s"] = round(time.time() - t, 2)
@@ -155,7 +157,8 @@ def finetune(spec: ObjectSpec, init_ckpt: str | Path, out_ckpt: str | Path, work
               "socket_pose": [round(float(x), 5) for x in socket_pose],
               "before": before, "after": after, "after_random_socket": after_random,
               "stage_wall_s": times, "config": cfg.to_dict(),
-              "init_ckpt": str(init_ckpt), "out_ckpt": str(out_ckpt),
+              "init_ckpt": str(init_ckpt), "init_sha256": read_meta(init_ckpt)["weights_sha256"],
+              "out_ckpt": str(out_ckpt),
               "train": {k: v for k, v in summary.items() if k != "val_history"}}
-    (work / "finetune.json").write_text(json.dumps(result, indent=1, default=str))
+    atomic_write_bytes(work / "finetune.json", json.dumps(result, indent=1, default=str).encode())
     return result

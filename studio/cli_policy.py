@@ -99,7 +99,7 @@ def cmd_train(a) -> int:
     tcfg = TrainConfig(steps=a.steps, batch=a.batch, lr=a.lr, device=a.device, seed=a.seed,
                        ckpt_every=a.ckpt_every, val_every=a.val_every, ship_fp16=a.fp16,
                        max_wall_s=a.max_wall_s, renormalize=False, threads=a.threads,
-                       yaw_weight=a.yaw_weight)
+                       yaw_weight=a.yaw_weight, mask_round_yaw=not a.keep_round_yaw)
     try:
         summary = train(tcfg, pcfg, ds, a.out, init_ckpt=a.init)
     except (ValueError, RuntimeError) as e:
@@ -305,6 +305,8 @@ def add_commands(sub, collect_sub) -> None:
     s.add_argument("--no-color-aug", action="store_true")
     s.add_argument("--yaw-weight", type=float, default=1.0,
                    help="weight of the Δψ loss term relative to x, y, z (default 1)")
+    s.add_argument("--keep-round-yaw", action="store_true",
+                   help="train on the Δψ label (0) of round pairs too (default: that term is dropped)")
     s.add_argument("--shift-px", type=int, default=2)
     s.add_argument("--kinds", default=None, help="only these episode kinds, e.g. sweep")
     s.add_argument("--fraction", type=float, default=1.0, help="use this fraction of the episodes")

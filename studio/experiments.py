@@ -14,6 +14,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
+import numpy as np
+
 ROOT = Path(__file__).resolve().parents[1]
 OUT = ROOT / "results" / "experiments"
 
@@ -216,9 +218,54 @@ def run_experiment(name: str, *, trials: int | None = None, checkpoint: str | No
     return out
 
 
+def _finished_finetune(work: Path, init_sha: str, cfg) -> dict | None:
+    """The object's earlier fine-tuning result when it used the same init weights and
+    config (a restarted table skips it), else None."""
+    try:
+        res = json.loads((work / "finetune.json").read_text())
+    except (OSError, ValueError):
+        return None
+    same = res.get("init_sha256") == init_sha and res.get("config") == json.loads(json.dumps(cfg.to_dict()))
+    return res if same and res.get("after") else None
+
+
+def plot_finetune(rows: list[dict], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    objs = [r["object"] for r in rows]
+    fig, (ax, bx) = plt.subplots(1, 2, figsize=(max(7, 0.7 * len(objs) + 4), 3.6))
+    x = np.arange(len(objs))
+    for k, (key, lab) in enumerate([("zero_shot", "before (generalist)"), ("fine_tuned", "after"),
+                                    ("fine_tuned_random_socket", "after, socket moved")]):
+        ax.bar(x + (k - 1) * 0.27, [(r.get(key) or 0) / r["trials"] for r in rows], width=0.27, label=lab)
+    for a in (ax, bx):
+        a.set_xticks(x)
+        a.set_xticklabels(objs, rotation=45, ha="right", fontsize=8)
+    ax.set_ylim(0, 1.05)
+    ax.set_ylabel("success rate")
+    ax.axhline(0.9, color="k", lw=0.6, ls=":")
+    ax.legend(fontsize=7)
+    bottom = np.zeros(len(objs))
+    for key in ("register_s", "collect_s", "eval_before_s", "train_s", "eval_after_s"):
+        v = np.array([r.get(key) or 0.0 for r in rows], float)
+        bx.bar(x, v, bottom=bottom, label=key[:-2])
+        bottom += v
+    bx.set_ylabel("wall time (s)")
+    bx.legend(fontsize=7)
+    fig.suptitle("Fine-tuning of the held-out objects below 9/10 (Table III)", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
 def run_finetune_table(*, checkpoint: str | None, steps: int, trials: int | None, objects: str | None,
-                       log: Callable = print) -> dict:
-    """Table III: fine-tune every held-out object below 9/10 in the zero-shot table."""
+                       yaw_weight: float = 4.0, log: Callable = print) -> dict:
+    """Table III: fine-tune every held-out object below 9/10 in the zero-shot table.
+    Restartable: an object whose runs/finetune/NAME/finetune.json has the same init
+    weights and config is read back, not redone; the table is rewritten after each object."""
     from policy.finetune import FinetuneConfig, finetune
     from sim.objects import resolve_object
     from studio.cli_policy import DEFAULT_CHECKPOINT
@@ -230,14 +277,22 @@ def run_finetune_table(*, checkpoint: str | None, steps: int, trials: int | None
         if not zs.exists():
             raise FileNotFoundError(f"{zs} not found: run `studio experiment zero_shot` first")
         names = [r["object"] for r in json.loads(zs.read_text())["objects"] if r["successes"] < 0.9 * r["trials"]]
+    from policy.checkpoint import read_meta
+
     init = checkpoint or str(DEFAULT_CHECKPOINT)
+    init_sha = read_meta(init)["weights_sha256"]
     rows, details = [], []
     t0 = time.time()
     for name in names:
         spec = resolve_object(name)
         work = ROOT / "runs" / "finetune" / name
-        cfg = FinetuneConfig(steps=steps, eval_trials=trials or 10, threads=0, eval_random_socket=True)
-        res = finetune(spec, init, work / f"{name}.safetensors", work, cfg)
+        cfg = FinetuneConfig(steps=steps, eval_trials=trials or 10, threads=0, eval_random_socket=True,
+                             yaw_weight=yaw_weight)
+        res = _finished_finetune(work, init_sha, cfg)
+        if res is not None:
+            log(f"finetune: {name}: reusing {work / 'finetune.json'} (same init checkpoint and config)")
+        else:
+            res = finetune(spec, init, work / f"{name}.safetensors", work, cfg)
         details.append(res)
         rows.append({"object": name, "split": spec.split, "zero_shot": res["before"]["successes"],
                      "fine_tuned": res["after"]["successes"], "trials": res["after"]["trials"],
@@ -245,12 +300,10 @@ def run_finetune_table(*, checkpoint: str | None, steps: int, trials: int | None
                      **{k: v for k, v in res["stage_wall_s"].items()}})
         log(f"finetune: {name}: {res['before']['successes']}/{res['before']['trials']} -> "
             f"{res['after']['successes']}/{res['after']['trials']} in {res['stage_wall_s']['total_s']} s")
-    out = {"experiment": "finetune", "title": "Fine-tuning of the objects below 9/10 (Table III)",
-           "rows": rows, "details": details,
-           "objects": [d["after"] for d in details],
-           "config": {"checkpoint": init, "steps": steps, "command": "studio experiment finetune",
-                      "wall_s": round(time.time() - t0, 1)}}
-    (OUT / "finetune.json").write_text(json.dumps(out, indent=1, default=str))
+        _write_json_atomic(OUT / "finetune.json", _finetune_table(rows, details, init, steps, yaw_weight, t0,
+                                                                  complete=len(rows) == len(names)))
+    out = _finetune_table(rows, details, init, steps, yaw_weight, t0, complete=True)
+    _write_json_atomic(OUT / "finetune.json", out)
     md = ["# Fine-tuning of the objects below 9/10 (Table III)", "",
           "Before and after at the registered socket pose; the last column moves the socket to a new random "
           "pose in every trial (not part of the paper's protocol).", "",
@@ -263,7 +316,18 @@ def run_finetune_table(*, checkpoint: str | None, steps: int, trials: int | None
                   f"{round(r.get('eval_before_s', 0) + r.get('eval_after_s', 0), 1)} | {r.get('total_s')} | "
                   f"{r.get('fine_tuned_random_socket')}/{r['trials']} |")
     (OUT / "finetune.md").write_text("\n".join(md) + "\n")
+    if rows:
+        plot_finetune(rows, OUT / "finetune.png")
     return out
+
+
+def _finetune_table(rows, details, init, steps, yaw_weight, t0, *, complete: bool) -> dict:
+    cmd = "studio experiment finetune" + (f" --yaw-weight {yaw_weight:g}" if yaw_weight != 4.0 else "")
+    return {"experiment": "finetune", "title": "Fine-tuning of the objects below 9/10 (Table III)",
+            "complete": complete, "rows": rows, "details": details,
+            "objects": [d["after"] for d in details],
+            "config": {"checkpoint": init, "steps": steps, "yaw_weight": yaw_weight, "command": cmd,
+                       "wall_s": round(time.time() - t0, 1)}}
 
 
 def cmd_experiment(a) -> int:
@@ -272,7 +336,7 @@ def cmd_experiment(a) -> int:
     if a.name == "finetune":
         OUT.mkdir(parents=True, exist_ok=True)
         out = run_finetune_table(checkpoint=a.checkpoint, steps=a.train_steps if a.train_steps != 1500 else FinetuneConfig.steps,
-                                 trials=a.trials, objects=a.objects,
+                                 trials=a.trials, objects=a.objects, yaw_weight=a.yaw_weight,
                                  log=lambda m: print(m, file=sys.stderr, flush=True))
         print(json.dumps({"experiment": "finetune", "rows": out["rows"]}))
         return 0
@@ -297,4 +361,5 @@ def add_commands(sub) -> None:
     s.add_argument("--checkpoint", default=None)
     s.add_argument("--data", default="runs/pretrain_data", help="pretraining data (ablations retrain on it)")
     s.add_argument("--train-steps", type=int, default=1500, help="training steps per ablation checkpoint")
+    s.add_argument("--yaw-weight", type=float, default=4.0, help="finetune: weight of the Δψ loss term")
     s.set_defaults(fn=cmd_experiment)
