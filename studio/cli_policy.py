@@ -235,7 +235,7 @@ def cmd_finetune(a) -> int:
         _die(f"init checkpoint {init} not found")
     work = Path(a.work_dir or (Path(a.out).parent / f"finetune_{spec.name}"))
     cfg = FinetuneConfig(steps=a.steps, lr=a.lr, eval_trials=a.trials, seed=a.seed, device=a.device,
-                         sim_minutes=a.sim_minutes, skip_before=a.skip_before)
+                         sim_minutes=a.sim_minutes, skip_before=a.skip_before, yaw_weight=a.yaw_weight)
     last = {"stage": None}
 
     def prog(stage, done, total, info):
@@ -271,6 +271,7 @@ def add_commands(sub, collect_sub) -> None:
     s.add_argument("--lr", type=float, default=FinetuneConfig.lr)
     s.add_argument("--trials", type=int, default=10)
     s.add_argument("--sim-minutes", type=float, default=4.0)
+    s.add_argument("--yaw-weight", type=float, default=FinetuneConfig.yaw_weight, help="weight of the Δψ loss term")
     s.add_argument("--skip-before", action="store_true")
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--device", default="auto", choices=["auto", "cpu", "cuda"])
