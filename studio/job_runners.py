@@ -154,7 +154,8 @@ def _finetune(app, p: _P):
              "sim_minutes": p.float("sim_minutes", 4.0, 0.01, 60.0),
              "wiggle_fraction": p.float("wiggle_fraction", 0.2, 0.0, 0.9),
              "steps": p.int("steps", _FT.steps, 1, 200_000), "batch": p.int("batch", _FT.batch, 1, 1024),
-             "lr": p.float("lr", _FT.lr, 1e-7, 1.0), "eval_trials": p.int("eval_trials", 10, 1, 200),
+             "lr": p.float("lr", _FT.lr, 1e-7, 1.0), "yaw_weight": p.float("yaw_weight", _FT.yaw_weight, 0.0, 100.0),
+             "eval_trials": p.int("eval_trials", 10, 1, 200),
              "eval_seed": p.int("eval_seed", 100, 0, 2**31 - 1), "skip_before": p.bool("skip_before", False),
              "threads": _threads(p), "load_after": p.bool("load_after", True)}
     p.done()

@@ -97,7 +97,8 @@ def finetune(payload: dict, progress, cancel) -> dict:
     kw = {"threads": p["threads"]} if "threads" in FinetuneConfig.__dataclass_fields__ else {}
     cfg = FinetuneConfig(sim_minutes=p["sim_minutes"], wiggle_fraction=p["wiggle_fraction"], steps=p["steps"],
                          batch=p["batch"], lr=p["lr"], eval_trials=p["eval_trials"], eval_seed=p["eval_seed"],
-                         seed=payload["scene_seed"], skip_before=p["skip_before"], **kw)
+                         seed=payload["scene_seed"], skip_before=p["skip_before"],
+                         yaw_weight=p.get("yaw_weight", FinetuneConfig.yaw_weight), **kw)
     res = run_finetune(_spec(payload), payload["init"], payload["out"], payload["work_dir"], cfg, cancel=cancel,
                        progress=lambda stage, d, t, info: progress(d, t, stage, **info))
     res["checkpoint"] = p["out"]

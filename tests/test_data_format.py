@@ -423,7 +423,7 @@ def test_dataset_items_and_labels(tmp_path):
     ds = DeltaPoseDataset(tmp_path)
     assert len(ds) == 15 and len(ds.episodes) == 3
     item = ds[0]
-    assert set(item) == {"images", "delta_p", "contact", "kind"}
+    assert set(item) == {"images", "delta_p", "contact", "kind", "yaw_observable"}
     assert item["images"].dtype == torch.uint8 and item["images"].shape == (2, 3, H, W)
     assert item["delta_p"].dtype == torch.float32 and item["delta_p"].shape == (4,)
     assert isinstance(item["contact"], bool) and item["kind"] in ("sweep", "wiggle")
@@ -436,6 +436,7 @@ def test_dataset_items_and_labels(tmp_path):
             i = int(np.flatnonzero(sel)[1])
             np.testing.assert_array_equal(ds[i]["images"].numpy().transpose(0, 2, 3, 1), np.stack(r[1].images))
             assert ds[i]["contact"] == bool(r.contact[1]) and ds[i]["kind"] == row.kind
+            assert ds[i]["yaw_observable"] is (row.symmetry != 0)
     round_rows = ds.episode_of == [i for i, r in enumerate(ds.episodes) if r.symmetry == 0][0]
     assert np.all(labels[round_rows, 3] == 0)  # round: no yaw label
     # filters, resize, preload

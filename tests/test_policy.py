@@ -452,7 +452,8 @@ def test_round_pairs_drop_only_the_yaw_term():
     mask = torch.tensor([True, False, True, False])
 
     def loss(delta):
-        return float(m.loss(x, delta, torch.Generator().manual_seed(0), yaw_weight=mask.float()))
+        with torch.no_grad():
+            return float(m.loss(x, delta, torch.Generator().manual_seed(0), yaw_weight=mask.float()))
 
     d_yaw = d.clone()
     d_yaw[~mask, 3] += 0.4                 # change only the masked samples' yaw
