@@ -262,11 +262,12 @@ def test_train_eval_finetune_jobs(api):
     assert j["state"] == "succeeded" and j["result"]["trials"] == 1, j
     r = api.post("/api/jobs", json={"kind": "finetune", "params": {
         "init": "tiny", "out": "ft", "sim_minutes": 0.05, "steps": 2, "batch": 4, "eval_trials": 1,
-        "load_after": False}}).json()
+        "yaw_weight": 2.0, "load_after": False}}).json()
     j = wait_job(api, r["id"], 400)
     assert j["state"] == "succeeded", j
     res = j["result"]
     assert res["before"]["trials"] == 1 and res["after"]["trials"] == 1
+    assert res["config"]["yaw_weight"] == 2.0 and res["config"]["steps"] == 2
     assert set(res["stage_wall_s"]) >= {"register_s", "collect_s", "train_s", "eval_after_s"}
     assert "ft" in {c["name"] for c in api.get("/api/checkpoints").json()}
 
