@@ -262,7 +262,7 @@ def plot_finetune(rows: list[dict], path: Path) -> None:
 
 
 def run_finetune_table(*, checkpoint: str | None, steps: int, trials: int | None, objects: str | None,
-                       yaw_weight: float = 4.0, log: Callable = print) -> dict:
+                       yaw_weight: float | None = None, log: Callable = print) -> dict:
     """Table III: fine-tune every held-out object below 9/10 in the zero-shot table.
     Restartable: an object whose runs/finetune/NAME/finetune.json has the same init
     weights and config is read back, not redone; the table is rewritten after each object."""
@@ -279,6 +279,7 @@ def run_finetune_table(*, checkpoint: str | None, steps: int, trials: int | None
         names = [r["object"] for r in json.loads(zs.read_text())["objects"] if r["successes"] < 0.9 * r["trials"]]
     from policy.checkpoint import read_meta
 
+    yaw_weight = FinetuneConfig.yaw_weight if yaw_weight is None else yaw_weight
     init = checkpoint or str(DEFAULT_CHECKPOINT)
     init_sha = read_meta(init)["weights_sha256"]
     rows, details = [], []
@@ -322,7 +323,9 @@ def run_finetune_table(*, checkpoint: str | None, steps: int, trials: int | None
 
 
 def _finetune_table(rows, details, init, steps, yaw_weight, t0, *, complete: bool) -> dict:
-    cmd = "studio experiment finetune" + (f" --yaw-weight {yaw_weight:g}" if yaw_weight != 4.0 else "")
+    from policy.finetune import FinetuneConfig
+
+    cmd = "studio experiment finetune" + (f" --yaw-weight {yaw_weight:g}" if yaw_weight != FinetuneConfig.yaw_weight else "")
     return {"experiment": "finetune", "title": "Fine-tuning of the objects below 9/10 (Table III)",
             "complete": complete, "rows": rows, "details": details,
             "objects": [d["after"] for d in details],
@@ -361,5 +364,6 @@ def add_commands(sub) -> None:
     s.add_argument("--checkpoint", default=None)
     s.add_argument("--data", default="runs/pretrain_data", help="pretraining data (ablations retrain on it)")
     s.add_argument("--train-steps", type=int, default=1500, help="training steps per ablation checkpoint")
-    s.add_argument("--yaw-weight", type=float, default=4.0, help="finetune: weight of the Δψ loss term")
+    s.add_argument("--yaw-weight", type=float, default=None,
+                   help="finetune: weight of the Δψ loss term (default: FinetuneConfig's)")
     s.set_defaults(fn=cmd_experiment)
