@@ -34,8 +34,10 @@ StageProgress = Callable[[str, int, int, dict], None]
 class FinetuneConfig:
     sim_minutes: float = 4.0          # of targeted data at 15 Hz
     wiggle_fraction: float = 0.2
-    steps: int = 400                  # 400 x lr 1e-4 and 800 x lr 3e-4 both gave 2/10 on automate-00417
-    batch: int = 32                   # from the v4 generalist (measured), so the faster one
+    # 400 steps at lr 1e-4 and 800 at 3e-4 both gave 2/10 on automate-00417 from the v4
+    # generalist (measured): the faster one is the default.
+    steps: int = 400
+    batch: int = 32
     lr: float = 1e-4
     eval_trials: int = 10
     eval_seed: int = 100

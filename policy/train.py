@@ -292,11 +292,11 @@ def validate(policy: DeltaPolicy, dataset: Dataset, indices: Sequence[int] | Non
     sp = torch.cat(spreads).numpy()
     exy = np.hypot(e[:, 0], e[:, 1]) * 1000
 
-    def yaw_mae(mask: np.ndarray) -> float:
+    def yaw_mae(mask: np.ndarray) -> float | None:
         m = mask & yo
         return float(np.degrees(e[m, 3]).mean()) if m.any() else None
 
-    def summary(mask: np.ndarray) -> dict[str, float]:
+    def summary(mask: np.ndarray) -> dict[str, float | None]:
         return {"n": int(mask.sum()), "mae_xy_mm": float(exy[mask].mean()),
                 "mae_z_mm": float(e[mask, 2].mean() * 1000), "mae_yaw_deg": yaw_mae(mask)}
 
