@@ -37,6 +37,13 @@ _MAX_OPEN = 64  # mapped files kept open per process
 _FILTER_KEYS = {"object", "kind", "split", "tag"}
 
 
+def camera_of(meta: EpisodeMeta) -> tuple[float, int]:
+    """(vertical fov in degrees, MSAA samples) of the wrist cameras that recorded an episode;
+    episodes from before these were configurable had 90 degrees and no anti-aliasing."""
+    wc = meta.config.get("workcell", {}) if isinstance(meta.config, dict) else {}
+    return float(wc.get("cam_fovy_deg", 90.0)), int(wc.get("cam_offsamples", 0))
+
+
 def _norm_size(image_size) -> tuple[int, int] | None:
     if image_size is None:
         return None
@@ -82,7 +89,7 @@ class DeltaPoseDataset(Dataset):
         self.image_size = _norm_size(image_size)
         self.episodes: list[EpisodeRow] = []
         paths, chunks, locs, dps, contacts, eps, idx, yaw_obs = [], [], [], [], [], [], [], []
-        sizes = set()
+        sizes, cameras = set(), set()
         for d in dirs:
             with DatasetIndex(d, refresh=refresh) as ix:
                 rows = ix.episodes(**filter) if isinstance(filter, dict) else ix.episodes()
@@ -103,10 +110,14 @@ class DeltaPoseDataset(Dataset):
                     yaw_obs.append(np.full(n, row.symmetry != 0))
                     eps.append(np.full(n, k, dtype=np.int32))
                     idx.append(np.arange(n, dtype=np.int32))
-                    sizes.add(tuple(EpisodeMeta.from_json(tab.meta_json).image_size))
+                    meta = EpisodeMeta.from_json(tab.meta_json)
+                    sizes.add(tuple(meta.image_size))
+                    cameras.add(camera_of(meta))
         if self.image_size is None and len(sizes) > 1:
             raise ValueError(f"episodes have different image sizes {sorted(sizes)}; pass image_size=(H, W)")
         self._native_size = next(iter(sizes)) if len(sizes) == 1 else None
+        #: {(cam_fovy_deg, cam_offsamples)} of the episodes: a policy sees only one camera
+        self.cameras = cameras
         self._paths = paths
         self._chunks = chunks
         self._kinds = [r.kind for r in self.episodes]

@@ -37,6 +37,8 @@ class Recipe:
     seed: int = 0
     image_size: int = 96
     hz: float = 15.0
+    cam_fovy_deg: float = 90.0     # wrist camera fov (deg)
+    cam_offsamples: int = 0        # MSAA samples (0 = aliased)
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -81,7 +83,8 @@ def build(recipe: Recipe, out_dir: str | Path, *, progress=None,
             shutil.rmtree(unit)
         unit.mkdir(parents=True)
         seed = recipe.seed * 100003 + i
-        wc = Workcell(spec, WorkcellConfig(image_size=recipe.image_size), seed=seed)
+        wc = Workcell(spec, WorkcellConfig(image_size=recipe.image_size, cam_fovy_deg=recipe.cam_fovy_deg,
+                                               cam_offsamples=recipe.cam_offsamples), seed=seed)
         rng = np.random.default_rng(seed)
         wc.randomize(rng)
         try:

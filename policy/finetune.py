@@ -71,7 +71,7 @@ def finetune(spec: ObjectSpec, init_ckpt: str | Path, out_ckpt: str | Path, work
     prog = progress or (lambda *a: None)
     times: dict[str, float] = {}
     pol0, meta0 = load_checkpoint(init_ckpt)
-    size = image_size or pol0.cfg.image_size
+    camera = {**pol0.cfg.camera(), **({"image_size": image_size} if image_size else {})}
 
     def check():
         if cancel is not None and cancel.is_set():
@@ -80,7 +80,8 @@ def finetune(spec: ObjectSpec, init_ckpt: str | Path, out_ckpt: str | Path, work
     # register
     t = time.time()
     prog("register", 0, 1, {})
-    wc = Workcell(spec, WorkcellConfig(image_size=size), seed=cfg.seed)
+    # The targeted data must look like what the policy was trained on: its cameras.
+    wc = Workcell(spec, WorkcellConfig(**camera), seed=cfg.seed)
     rng = np.random.default_rng(cfg.seed)
     wc.randomize(rng)
     goal = register_auto(wc, rng)

@@ -60,6 +60,9 @@ class PolicyConfig:
     ``pool``: "avg" (global average of the encoder map) or "spatial" (the 3 x 3 map at 96 px
     kept, flattened). Training recipe carried with the model: ``augment`` (colour/shift flags),
     ``imagenet_weights`` (path of a local torchvision-format safetensors file, or None).
+    Cameras the policy was trained on (set by training from its data; a workcell built to run
+    the policy uses them, see :meth:`camera`): ``cam_fovy_deg`` (vertical fov, degrees) and
+    ``cam_offsamples`` (MSAA samples). Checkpoints from before these fields had 90 and 0.
     """
 
     head: str = "diffusion"
@@ -78,6 +81,8 @@ class PolicyConfig:
     augment: AugmentConfig = field(default_factory=AugmentConfig)
     imagenet_weights: str | None = None
     pool: str = "avg"
+    cam_fovy_deg: float = 90.0
+    cam_offsamples: int = 0
 
     def __post_init__(self):
         if isinstance(self.augment, dict):
@@ -103,6 +108,11 @@ class PolicyConfig:
         if unknown:
             raise ValueError(f"PolicyConfig: unknown fields {sorted(unknown)}")
         return cls(**d)
+
+    def camera(self) -> dict[str, Any]:
+        """WorkcellConfig fields that make the wrist views this policy was trained on."""
+        return {"image_size": self.image_size, "cam_fovy_deg": self.cam_fovy_deg,
+                "cam_offsamples": self.cam_offsamples}
 
     def architecture(self) -> dict[str, Any]:
         """The fields that determine the weight tensors (must match to load/fine-tune)."""

@@ -40,6 +40,11 @@ class PolicyPredictor:
                                 generator=self.gen)
         return s[0].numpy().astype(np.float64)
 
+    @property
+    def camera(self) -> dict:
+        """WorkcellConfig fields for the wrist views the policy was trained on."""
+        return self.policy.cfg.camera()
+
 
 def mean_delta(samples: np.ndarray, symmetry: int) -> np.ndarray:
     """Mean of (K, 4) Δp samples; the yaw is averaged on the circle of its symmetry."""

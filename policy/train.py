@@ -357,6 +357,18 @@ def train(train_cfg: TrainConfig, policy_cfg: PolicyConfig | None, dataset: Data
             torch.set_flush_denormal(False)
 
 
+def _dataset_camera(dataset) -> dict[str, Any] | None:
+    """The wrist cameras of the training data, as PolicyConfig fields (None: not known)."""
+    cams = getattr(dataset, "cameras", None)
+    if not cams:
+        return None
+    if len(cams) > 1:
+        raise ValueError(f"the training episodes come from different wrist cameras (fov deg, MSAA) "
+                         f"{sorted(cams)}: a policy sees one camera; train on data from one")
+    fovy, offs = next(iter(cams))
+    return {"cam_fovy_deg": float(fovy), "cam_offsamples": int(offs)}
+
+
 def _train(tcfg, policy_cfg, dataset, out_ckpt, init_ckpt, val_dataset, progress, cancel,
            data_recipe, dev, threads) -> dict[str, Any]:
     t_start = time.perf_counter()
@@ -370,6 +382,9 @@ def _train(tcfg, policy_cfg, dataset, out_ckpt, init_ckpt, val_dataset, progress
     if len(val_idx) > tcfg.val_max_items:  # evenly spaced subset: cheap and covers all blocks
         val_idx = val_idx[np.linspace(0, len(val_idx) - 1, tcfg.val_max_items).round().astype(int)]
 
+    camera = _dataset_camera(dataset)
+    if policy_cfg is not None and camera is not None:
+        policy_cfg = dataclasses.replace(policy_cfg, **camera)
     js = read_train_state(out_ckpt) if tcfg.resume else None
     init_meta: dict[str, Any] | None = None
     if js is not None:
@@ -385,6 +400,8 @@ def _train(tcfg, policy_cfg, dataset, out_ckpt, init_ckpt, val_dataset, progress
             if pcfg.architecture() != init_model.cfg.architecture():
                 raise CheckpointError(f"{init_ckpt}: architecture {init_model.cfg.architecture()} differs from "
                                       f"the requested {pcfg.architecture()}")
+            if camera is not None:
+                pcfg = dataclasses.replace(pcfg, **camera)
             model = DeltaPolicy(pcfg)
             model.load_state_dict(init_model.state_dict())
             stats = (compute_delta_stats(dataset_deltas(dataset, train_idx)) if tcfg.renormalize

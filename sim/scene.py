@@ -29,6 +29,7 @@ class WorkcellConfig:
 
     image_size: int = 96                 # wrist camera resolution (square, px); 96..224
     cam_fovy_deg: float = 90.0           # wrist camera fov (deg); 80 loses the socket at the box corners
+    cam_offsamples: int = 0              # MSAA samples of the offscreen buffer (0 = aliased edges)
     timestep: float = 0.002              # physics step (s)
     ctrl_dt: float = 0.01                # control tick: IK + servo targets (s)
     max_lin_speed: float = 0.15          # TCP waypoint following (m/s)
@@ -172,7 +173,7 @@ def build_mjcf(spec: ObjectSpec, cfg: WorkcellConfig, seed: int = 0, *, arm_only
     return f"""<mujoco model="easyinsert_workcell">{common_head}
 <statistic extent="1.5" center="0.4 0 0.3"/>
 <visual>
-  <quality shadowsize="0" offsamples="0"/>
+  <quality shadowsize="0" offsamples="{int(cfg.cam_offsamples)}"/>
   <!-- near plane = znear * extent = 7.5 mm: the plug is ~7 cm from the wrist cameras -->
   <map znear="0.005" zfar="20"/>
   <global offwidth="640" offheight="480"/>

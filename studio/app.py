@@ -113,6 +113,8 @@ class StudioApp:
         self._abort = False
         self.policy: dict = {"name": None, "state": "none", "error": None}
         self._predictor = None
+        # The wrist cameras of the workcell; a loaded policy brings its own (see _op_policy_ready)
+        self.camera: dict = {"image_size": cfg.image_size}
         self._driver: tuple[str, float] | None = None
         self._next_scene_pub = 0.0
         self._next_cam_pub = 0.0
@@ -269,7 +271,7 @@ class StudioApp:
 
         if self.recorder is not None:
             self._rec_stop()
-        wc = Workcell(spec, WorkcellConfig(image_size=self.cfg.image_size), seed=seed)
+        wc = Workcell(spec, WorkcellConfig(**self.camera), seed=seed)
         if self.wc is not None:
             self.wc.close()
         self.wc, self.spec, self.scene_seed = wc, spec, int(seed)
@@ -610,8 +612,14 @@ class StudioApp:
         self._predictor = predictor
         if predictor is None:
             self.policy = {"name": name, "state": "error", "error": info.get("error")}
-        else:
-            self.policy = {"name": name, "state": "ready", "error": None, **info}
+            return dict(self.policy)
+        self.policy = {"name": name, "state": "ready", "error": None, **info, "camera": predictor.camera}
+        if predictor.camera != {k: getattr(self.wc.cfg, k) for k in predictor.camera}:
+            # A policy only makes sense on the views it was trained on: rebuild the same
+            # scene with its cameras (between insertions; during one, at the next scene).
+            self.camera = dict(predictor.camera)
+            if self.mode != "rollout":
+                self._build(self.spec, self.scene_seed)
         return dict(self.policy)
 
     def _op_load_policy(self, checkpoint: str) -> dict:

@@ -27,9 +27,15 @@ def _parse_range(s: str, what: str) -> tuple[float, float]:
 # ------------------------------------------------------------------ collect dataset
 def cmd_collect_dataset(a) -> int:
     from data.recipes import Recipe, build
+    from studio.cli import _die
 
     r = Recipe(objects=a.objects.split(","), scenes_per_object=a.scenes, sweep_per_scene=a.sweep,
-               wiggle_per_scene=a.wiggle, seed=a.seed, image_size=a.size, hz=a.hz)
+               wiggle_per_scene=a.wiggle, seed=a.seed, image_size=a.size, hz=a.hz,
+               cam_fovy_deg=a.fov, cam_offsamples=a.msaa)
+    if not 20.0 <= a.fov <= 120.0:
+        _die(f"--fov must be in [20, 120] degrees, got {a.fov}")
+    if a.msaa < 0:
+        _die(f"--msaa must be >= 0, got {a.msaa}")
     total = 1  # set on first callback
     bar, cb = _progress_bar(total, "dataset")
 
@@ -127,7 +133,9 @@ def run_eval(specs, n_trials, *, controller, predictor, seed, perturb=False, off
     """Evaluate objects x trials with fixed seeds; the same seeds for every controller.
 
     socket_pose: (4,) world x, y, z, yaw to keep the socket at in every trial (the
-    registered socket of a fine-tuning run); None draws a new socket pose per trial."""
+    registered socket of a fine-tuning run); None draws a new socket pose per trial.
+    The workcell's wrist cameras are the ones the predictor's policy was trained on (its
+    `camera`); the oracle, which sees no image, gets the default cameras."""
     from dataclasses import replace
 
     import numpy as np
@@ -139,8 +147,9 @@ def run_eval(specs, n_trials, *, controller, predictor, seed, perturb=False, off
 
     rows, trials = [], []
     c2f = replace(C2FParams(), **(c2f_overrides or {}))
+    camera = dict(getattr(predictor, "camera", None) or {})
     for spec in specs:
-        kw = {}
+        kw = dict(camera)
         if distractors is not None:
             kw["distractors"] = distractors
         wc = Workcell(spec, WorkcellConfig(clearance_mm=clearance_mm, **kw), seed=seed)
@@ -168,7 +177,8 @@ def run_eval(specs, n_trials, *, controller, predictor, seed, perturb=False, off
                      "within_5mm": sum(r["proximity_mm"] < 5.0 for r in res),
                      "mean_steps": round(sum(r["steps"] for r in res) / max(n, 1), 2),
                      "mean_sim_time_s": round(sum(r["sim_time_s"] for r in res) / max(n, 1), 2),
-                     "clearance_mm": wc.spec.socket.clearance_mm})
+                     "clearance_mm": wc.spec.socket.clearance_mm,
+                     "camera": {k: getattr(wc.cfg, k) for k in ("image_size", "cam_fovy_deg", "cam_offsamples")}})
     return rows, trials
 
 
@@ -287,6 +297,8 @@ def add_commands(sub, collect_sub) -> None:
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--size", type=int, default=96)
     s.add_argument("--hz", type=float, default=15.0)
+    s.add_argument("--fov", type=float, default=90.0, help="wrist camera vertical fov (deg)")
+    s.add_argument("--msaa", type=int, default=0, help="multisample anti-aliasing samples (0 = off)")
     s.set_defaults(fn=cmd_collect_dataset)
 
     s = sub.add_parser("train", help="train (or fine-tune with --init) the Δp policy")

@@ -115,9 +115,11 @@ def test_eval_bad_checkpoint_names_it():
 def test_train_cli_tiny_run_and_resume(tmp_path):
     d = tmp_path / "ds"
     p = subprocess.run([sys.executable, "-m", "studio.cli", "collect", "dataset", "--objects", "usb-3", "--scenes", "1",
-                        "--sweep", "40", "--wiggle", "10", "--out", str(d)], capture_output=True, text=True, env=ENV,
-                       timeout=600)
+                        "--sweep", "40", "--wiggle", "10", "--out", str(d), "--fov", "60", "--msaa", "4"],
+                       capture_output=True, text=True, env=ENV, timeout=600)
     assert p.returncode == 0, p.stderr
+    recipe = json.loads((d / "RECIPE.json").read_text())
+    assert recipe["cam_fovy_deg"] == 60.0 and recipe["cam_offsamples"] == 4
     ck = tmp_path / "m.safetensors"
     cmd = [sys.executable, "-m", "studio.cli", "train", "--data", str(d), "--out", str(ck), "--steps", "4",
            "--batch", "4", "--width", "8", "--ckpt-every", "2", "--val-every", "4", "--device", "cpu"]
@@ -127,6 +129,15 @@ def test_train_cli_tiny_run_and_resume(tmp_path):
     assert s["steps"] == 4 and ck.exists() and ck.with_suffix(".json").exists()
     meta = json.loads(ck.with_suffix(".json").read_text())
     assert meta["data_recipe"]["by_kind"] == {"sweep": 40, "wiggle": 10}
+    # The policy carries the cameras of its data, and evaluation builds them.
+    assert meta["config"]["cam_fovy_deg"] == 60.0 and meta["config"]["cam_offsamples"] == 4
+    from policy.checkpoint import load_checkpoint
+    from policy.rollout import PolicyPredictor
+    from studio.cli_policy import run_eval
+
+    rows, _ = run_eval([resolve_object("usb-3")], 1, controller="c2f",
+                       predictor=PolicyPredictor(load_checkpoint(ck)[0]), seed=0)
+    assert rows[0]["camera"] == {"image_size": 96, "cam_fovy_deg": 60.0, "cam_offsamples": 4}
     p = subprocess.run([*cmd[:-6], "--steps", "6", *cmd[-4:]], capture_output=True, text=True, env=ENV, timeout=600)
     assert p.returncode == 0, p.stderr
     s = json.loads(p.stdout.splitlines()[-1])

@@ -288,6 +288,18 @@ def test_end_to_end_diffusion_loss_falls(tmp_path):
     assert len(losses) == 8 and losses[-1] < 0.6 * losses[0], losses
 
 
+def test_training_refuses_data_from_two_cameras(tmp_path):
+    ds = Squares(16)
+    ds.cameras = {(90.0, 0), (60.0, 4)}
+    with pytest.raises(ValueError, match="different wrist cameras"):
+        train(tiny_train_cfg(steps=1, batch=4), tiny_cfg(), ds, tmp_path / "c.safetensors")
+    assert not (tmp_path / "c.safetensors").exists()
+    ds.cameras = {(60.0, 4)}
+    train(tiny_train_cfg(steps=1, batch=4), tiny_cfg(), ds, tmp_path / "c.safetensors")
+    meta = json.loads((tmp_path / "c.json").read_text())
+    assert (meta["config"]["cam_fovy_deg"], meta["config"]["cam_offsamples"]) == (60.0, 4)
+
+
 # ------------------------------------------------------------------ checkpoints
 def _safetensors_header(path) -> dict:
     raw = path.read_bytes()
@@ -316,12 +328,15 @@ def test_checkpoint_round_trip_fp32_exact_fp16_close_no_pickle(tmp_path):
         assert sd2[k].dtype == m3.state_dict()[k].dtype == torch.float32 or not sd[k].is_floating_point()
         assert torch.allclose(sd[k].float(), m3.state_dict()[k].float(), rtol=1e-3, atol=1e-4), k
     # No pickle anywhere: every file is safetensors (8-byte length + JSON header) or JSON.
+    # (A safetensors file's first byte is the low byte of its header length, so it may well
+    # be 0x80; the header parsing as JSON with our format tag is what rules out a pickle.)
     for f in tmp_path.iterdir():
         raw = f.read_bytes()
-        assert not raw.startswith((b"\x80", b"PK\x03\x04")), f
+        assert not raw.startswith(b"PK\x03\x04"), f
         if f.suffix == ".safetensors":
             assert _safetensors_header(f)["__metadata__"]["format"] == "easyinsert-policy"
         else:
+            assert not raw.startswith(b"\x80"), f
             json.loads(raw)
 
 
