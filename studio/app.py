@@ -369,6 +369,7 @@ class StudioApp:
             "goal_true": [round(float(x), 6) for x in wc.goal_true()],
             "contact": wc.in_contact(), "inserted": wc.success(),
             "n_distractors": wc.n_distractors, "mode": self.mode,
+            "camera": {k: getattr(wc.cfg, k) for k in ("image_size", "cam_fovy_deg", "cam_offsamples")},
             "target": None if self.target is None else [round(float(x), 6) for x in self.target],
             "speed": self.speed, "limits": {k: list(v) for k, v in self.limits.items()},
             "goal": None if self.goal is None else self.goal.to_dict(),

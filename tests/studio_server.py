@@ -28,7 +28,8 @@ def free_port() -> int:
 
 
 def tiny_checkpoint(path: Path) -> Path:
-    """An untrained, very small diffusion policy with Δp normalisation set (seconds to make)."""
+    """An untrained, very small diffusion policy with Δp normalisation set (seconds to make);
+    its cameras differ from the workcell's defaults, so the studio must rebuild for it."""
     import numpy as np
     import torch
 
@@ -37,7 +38,7 @@ def tiny_checkpoint(path: Path) -> Path:
 
     torch.manual_seed(0)
     pol = DeltaPolicy(PolicyConfig(width=8, cond_dim=32, hidden=32, n_blocks=1, time_dim=16, n_samples=4,
-                                   ddim_steps=2, image_size=96))
+                                   ddim_steps=2, image_size=96, cam_fovy_deg=50.0, cam_offsamples=2))
     rng = np.random.default_rng(0)
     pol.set_normalization(compute_delta_stats(rng.uniform([-0.08, -0.08, -0.12, -0.7], [0.08, 0.08, 0.0, 0.7],
                                                           size=(256, 4))))

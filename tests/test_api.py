@@ -51,6 +51,8 @@ def test_health_and_openapi(api):
     assert len(spec["paths"]) >= 20
     st = api.get("/api/state").json()
     assert len(st["tcp_pose"]) == 4 and st["mode"] == "idle"
+    # The workcell shows the loaded policy the views it was trained on.
+    assert st["camera"] == h["policy"]["camera"] == {"image_size": 96, "cam_fovy_deg": 50.0, "cam_offsamples": 2}
 
 
 def test_objects_and_scene(api):
