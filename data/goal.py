@@ -68,9 +68,11 @@ def register_current(wc: Workcell) -> GoalRecord:
 
 
 def register_auto(wc: Workcell, rng: np.random.Generator) -> GoalRecord:
-    """Run the scripted guided insertion and register the seated pose. Raises if it fails."""
+    """Run the scripted guided insertion and register the seated pose, centred in the
+    hole's clearance (see `GuidedParams.centre_s`). Raises if it fails."""
     res = guided_insertion(wc, rng)
     if not res.inserted:
         raise RuntimeError(f"automatic goal registration failed: guided insertion of "
                            f"{wc.spec.name} did not seat the plug (depth {res.depth_mm:.2f} mm)")
-    return _record(wc, wc.tcp_pose(), "auto", True)
+    p = np.asarray(res.p_registered if res.p_registered is not None else wc.tcp_pose(), dtype=float)
+    return _record(wc, p, "auto", True)

@@ -34,6 +34,20 @@ def scene():
     return wc, goal
 
 
+@pytest.mark.parametrize("name", ["rectangle", "key", "round-1"])
+def test_scripted_registration_is_centred_in_the_clearance(name):
+    """Pressed down, the compliant arm leans the plug onto a wall of its 0.5 mm clearance;
+    the registration centres it first, so the goal is the hole's axis, seated."""
+    wc = Workcell(resolve_object(name))
+    rng = np.random.default_rng(11)
+    wc.randomize(rng)
+    goal = register_auto(wc, rng)
+    g_true = np.asarray(goal.p_goal_true)
+    assert goal.error_mm < 0.2, goal          # was 0.47-0.67 mm before the centring
+    assert abs(goal.p_goal[2] - g_true[2]) < 1e-4, "registered at the seated height"
+    assert wc.success(), "left seated"
+
+
 def _record_captures(wc):
     """Wrap render() to log the simulator's TCP pose at every capture."""
     log = []
@@ -59,7 +73,8 @@ def test_goal_registration_error_small(scene):
     assert goal.mode == "auto" and goal.inserted
     assert goal.error_mm < 1.0 and goal.error_deg < 1.0
     cur = register_current(wc)
-    assert cur.mode == "current" and abs(cur.error_mm - goal.error_mm) < 0.5
+    # The current pose is the plug pressed down, leaning on a wall of its clearance.
+    assert cur.mode == "current" and cur.error_mm < 1.0
 
 
 def test_sweep_labels_coverage_and_no_contact(scene, tmp_path):
