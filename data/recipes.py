@@ -37,8 +37,8 @@ class Recipe:
     seed: int = 0
     image_size: int = 96
     hz: float = 15.0
-    cam_fovy_deg: float = 90.0     # wrist camera fov (deg)
-    cam_offsamples: int = 0        # MSAA samples (0 = aliased)
+    cam_fovy_deg: float = WorkcellConfig.cam_fovy_deg      # wrist camera fov (deg)
+    cam_offsamples: int = WorkcellConfig.cam_offsamples    # MSAA samples (0 = aliased)
 
     def to_dict(self) -> dict:
         return asdict(self)

@@ -28,8 +28,11 @@ class WorkcellConfig:
     """Everything that shapes the simulated workcell; saved with every run and episode."""
 
     image_size: int = 96                 # wrist camera resolution (square, px); 96..224
-    cam_fovy_deg: float = 90.0           # wrist camera fov (deg); 80 loses the socket at the box corners
-    cam_offsamples: int = 0              # MSAA samples of the offscreen buffer (0 = aliased edges)
+    # Wrist cameras: 60 deg shows the socket at 0.85 px/mm from contact height (90 deg: 0.5)
+    # and still sees it from every sweep-box corner; 4x MSAA keeps edge positions below a
+    # pixel. Against 90 deg aliased, same recipe: zero-shot 120/150 vs 76/150 (docs/RESULTS.md).
+    cam_fovy_deg: float = 60.0           # wrist camera vertical fov (deg)
+    cam_offsamples: int = 4              # MSAA samples of the offscreen buffer (0 = aliased edges)
     timestep: float = 0.002              # physics step (s)
     ctrl_dt: float = 0.01                # control tick: IK + servo targets (s)
     max_lin_speed: float = 0.15          # TCP waypoint following (m/s)

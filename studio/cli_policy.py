@@ -29,13 +29,17 @@ def cmd_collect_dataset(a) -> int:
     from data.recipes import Recipe, build
     from studio.cli import _die
 
+    cam = {}
+    if a.fov is not None:
+        if not 20.0 <= a.fov <= 120.0:
+            _die(f"--fov must be in [20, 120] degrees, got {a.fov}")
+        cam["cam_fovy_deg"] = a.fov
+    if a.msaa is not None:
+        if a.msaa < 0:
+            _die(f"--msaa must be >= 0, got {a.msaa}")
+        cam["cam_offsamples"] = a.msaa
     r = Recipe(objects=a.objects.split(","), scenes_per_object=a.scenes, sweep_per_scene=a.sweep,
-               wiggle_per_scene=a.wiggle, seed=a.seed, image_size=a.size, hz=a.hz,
-               cam_fovy_deg=a.fov, cam_offsamples=a.msaa)
-    if not 20.0 <= a.fov <= 120.0:
-        _die(f"--fov must be in [20, 120] degrees, got {a.fov}")
-    if a.msaa < 0:
-        _die(f"--msaa must be >= 0, got {a.msaa}")
+               wiggle_per_scene=a.wiggle, seed=a.seed, image_size=a.size, hz=a.hz, **cam)
     total = 1  # set on first callback
     bar, cb = _progress_bar(total, "dataset")
 
@@ -297,8 +301,9 @@ def add_commands(sub, collect_sub) -> None:
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--size", type=int, default=96)
     s.add_argument("--hz", type=float, default=15.0)
-    s.add_argument("--fov", type=float, default=90.0, help="wrist camera vertical fov (deg)")
-    s.add_argument("--msaa", type=int, default=0, help="multisample anti-aliasing samples (0 = off)")
+    s.add_argument("--fov", type=float, default=None, help="wrist camera vertical fov (deg; default: the workcell's)")
+    s.add_argument("--msaa", type=int, default=None,
+                   help="multisample anti-aliasing samples (0 = off; default: the workcell's)")
     s.set_defaults(fn=cmd_collect_dataset)
 
     s = sub.add_parser("train", help="train (or fine-tune with --init) the Δp policy")
