@@ -53,6 +53,11 @@ class WorkcellConfig:
     def to_dict(self) -> dict:
         return asdict(self)
 
+    def camera(self) -> dict:
+        """The fields that make the wrist views (what a policy must be trained on)."""
+        return {"image_size": self.image_size, "cam_fovy_deg": self.cam_fovy_deg,
+                "cam_offsamples": self.cam_offsamples}
+
     @classmethod
     def from_dict(cls, d: dict) -> "WorkcellConfig":
         known = {f for f in cls.__dataclass_fields__}

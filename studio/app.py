@@ -369,7 +369,7 @@ class StudioApp:
             "goal_true": [round(float(x), 6) for x in wc.goal_true()],
             "contact": wc.in_contact(), "inserted": wc.success(),
             "n_distractors": wc.n_distractors, "mode": self.mode,
-            "camera": {k: getattr(wc.cfg, k) for k in ("image_size", "cam_fovy_deg", "cam_offsamples")},
+            "camera": wc.cfg.camera(),
             "target": None if self.target is None else [round(float(x), 6) for x in self.target],
             "speed": self.speed, "limits": {k: list(v) for k, v in self.limits.items()},
             "goal": None if self.goal is None else self.goal.to_dict(),
@@ -615,7 +615,7 @@ class StudioApp:
             self.policy = {"name": name, "state": "error", "error": info.get("error")}
             return dict(self.policy)
         self.policy = {"name": name, "state": "ready", "error": None, **info, "camera": predictor.camera}
-        if predictor.camera != {k: getattr(self.wc.cfg, k) for k in predictor.camera}:
+        if predictor.camera != self.wc.cfg.camera():
             # A policy only makes sense on the views it was trained on: rebuild the same
             # scene with its cameras (between insertions; during one, at the next scene).
             self.camera = dict(predictor.camera)

@@ -182,7 +182,7 @@ def run_eval(specs, n_trials, *, controller, predictor, seed, perturb=False, off
                      "mean_steps": round(sum(r["steps"] for r in res) / max(n, 1), 2),
                      "mean_sim_time_s": round(sum(r["sim_time_s"] for r in res) / max(n, 1), 2),
                      "clearance_mm": wc.spec.socket.clearance_mm,
-                     "camera": {k: getattr(wc.cfg, k) for k in ("image_size", "cam_fovy_deg", "cam_offsamples")}})
+                     "camera": wc.cfg.camera()})
     return rows, trials
 
 
