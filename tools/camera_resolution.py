@@ -1,5 +1,6 @@
 """How many pixels a 1 mm step of the plug tip moves in each wrist view, at contact height
-over a seated goal, for a few camera settings (the measurement behind the 60° default).
+over a seated goal, for a few camera settings (the measurement behind the 60° default),
+and what 4x MSAA costs per render of both views (median of 100, same run).
 
     MUJOCO_GL=egl .venv/bin/python tools/camera_resolution.py [--object NAME]
 """
@@ -49,7 +50,27 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
     for fovy, size in [(90, 96), (60, 96), (60, 128), (45, 128)]:
         print(json.dumps({"fovy_deg": fovy, "image_px": size, "views": px_per_mm(a.object, fovy, size)}))
+    print(json.dumps({"render_both_views_ms": {f"msaa{k}": render_ms(a.object, k) for k in (0, 4)}}))
     return 0
+
+
+def render_ms(name: str, offsamples: int, n: int = 100) -> float:
+    import time
+
+    from sim.objects import resolve_object
+    from sim.scene import WorkcellConfig
+    from sim.workcell import Workcell
+
+    wc = Workcell(resolve_object(name), WorkcellConfig(cam_offsamples=offsamples), seed=0)
+    wc.randomize(np.random.default_rng(0))
+    wc.teleport(wc.goal_true() + np.array([0.004, 0.0, wc.depth_m + 0.002, 0.0]))
+    wc.render()
+    ts = []
+    for _ in range(n):
+        t = time.perf_counter()
+        wc.render()
+        ts.append(time.perf_counter() - t)
+    return round(1000 * float(np.median(ts)), 3)
 
 
 if __name__ == "__main__":
