@@ -43,6 +43,11 @@ class Recipe:
     def to_dict(self) -> dict:
         return asdict(self)
 
+    def workcell_config(self) -> WorkcellConfig:
+        """The workcell every scene of this recipe is collected in (image size, cameras)."""
+        return WorkcellConfig(image_size=self.image_size, cam_fovy_deg=self.cam_fovy_deg,
+                              cam_offsamples=self.cam_offsamples)
+
 
 def expand_objects(names: list[str]) -> list[ObjectSpec]:
     out: list[ObjectSpec] = []
@@ -83,8 +88,7 @@ def build(recipe: Recipe, out_dir: str | Path, *, progress=None,
             shutil.rmtree(unit)
         unit.mkdir(parents=True)
         seed = recipe.seed * 100003 + i
-        wc = Workcell(spec, WorkcellConfig(image_size=recipe.image_size, cam_fovy_deg=recipe.cam_fovy_deg,
-                                               cam_offsamples=recipe.cam_offsamples), seed=seed)
+        wc = Workcell(spec, recipe.workcell_config(), seed=seed)
         rng = np.random.default_rng(seed)
         wc.randomize(rng)
         try:

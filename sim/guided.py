@@ -59,6 +59,16 @@ class GuidedResult:
         return asdict(self)
 
 
+def _error(g: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """(3,) x, y, yaw error of the measured pose p against the goal g (m, m, rad)."""
+    return np.array([g[0] - p[0], g[1] - p[1], g[3] - p[3]])
+
+
+def _integrate(integ: np.ndarray, e: np.ndarray, gain_dt: float) -> np.ndarray:
+    """One step of the integral term on the x, y, yaw error, bounded to 3 mm / 3 mrad."""
+    return np.clip(integ + gain_dt * e, -0.003, 0.003)
+
+
 def guided_insertion(wc: Workcell, rng: np.random.Generator,
                      params: GuidedParams | None = None, on_tick=None) -> GuidedResult:
     """Run the scripted insertion in the current scene. on_tick(StepInfo) may observe it."""
@@ -85,10 +95,8 @@ def guided_insertion(wc: Workcell, rng: np.random.Generator,
     descending = False
     while wc.data.time - t0 < P.timeout_s:
         t = wc.data.time - t0
-        p = wc.tcp_pose()
-        e = np.array([g[0] - p[0], g[1] - p[1], g[3] - p[3]])
-        integ += P.integral_gain * e * dt
-        integ = np.clip(integ, -0.003, 0.003)
+        e = _error(g, wc.tcp_pose())
+        integ = _integrate(integ, e, P.integral_gain * dt)
         w = 2 * math.pi * P.wiggle_hz * t
         # Wiggle only once pushing: while hovering it would only spoil the alignment.
         wig = np.zeros(3) if not descending else np.array([P.wiggle_xy_m * math.sin(w + phase[0]), P.wiggle_xy_m * math.sin(1.3 * w + phase[1]),
@@ -117,9 +125,7 @@ def guided_insertion(wc: Workcell, rng: np.random.Generator,
         z_c = g[2] + min(P.centre_lift_m, 0.15 * wc.depth_m)
         t_c = wc.data.time
         while wc.data.time - t_c < P.centre_s:
-            p = wc.tcp_pose()
-            e = np.array([g[0] - p[0], g[1] - p[1], g[3] - p[3]])
-            integ = np.clip(integ + P.integral_gain * e * dt, -0.003, 0.003)
+            integ = _integrate(integ, _error(g, wc.tcp_pose()), P.integral_gain * dt)
             info = wc.step(np.array([g[0] + integ[0], g[1] + integ[1], z_c, g[3] + integ[2]]))
             steps += 1
             if on_tick is not None:

@@ -8,7 +8,8 @@ its clearance (0.49 mm in world +x on average, the direction the compliant arm l
 a downward push), so every label carried that bias. Each unit's scene is rebuilt from the
 recipe's seed exactly as `data.recipes.build` drew it (checked against the stored socket
 pose), the scripted registration runs again, and its goal overrides the unit's episodes.
-`DatasetIndex.set_goal(..., clear)` semantics apply: `studio dataset` can undo it.
+The files keep their own goal: `DatasetIndex.clear_goal` (or the API's relabel with
+`clear`) restores it.
 """
 from __future__ import annotations
 
@@ -26,7 +27,6 @@ def main(argv=None) -> int:
     from data.goal import GoalRecord, register_auto
     from data.index import DatasetIndex
     from data.recipes import Recipe, expand_objects
-    from sim.scene import WorkcellConfig
     from sim.workcell import Workcell
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -53,8 +53,7 @@ def main(argv=None) -> int:
                 continue
             old = GoalRecord.load(unit / "goal.json")
             seed = recipe.seed * 100003 + i
-            wc = Workcell(spec, WorkcellConfig(image_size=recipe.image_size, cam_fovy_deg=recipe.cam_fovy_deg,
-                                               cam_offsamples=recipe.cam_offsamples), seed=seed)
+            wc = Workcell(spec, recipe.workcell_config(), seed=seed)
             rng = np.random.default_rng(seed)
             wc.randomize(rng)
             if not np.allclose(wc.socket_pose, old.T_world_socket, atol=1e-9):
