@@ -13,7 +13,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from sim.workcell import Workcell
+from sim.workcell import Workcell, integrate_xyyaw
 
 
 @dataclass
@@ -64,11 +64,6 @@ def _error(g: np.ndarray, p: np.ndarray) -> np.ndarray:
     return np.array([g[0] - p[0], g[1] - p[1], g[3] - p[3]])
 
 
-def _integrate(integ: np.ndarray, e: np.ndarray, gain_dt: float) -> np.ndarray:
-    """One step of the integral term on the x, y, yaw error, bounded to 3 mm / 3 mrad."""
-    return np.clip(integ + gain_dt * e, -0.003, 0.003)
-
-
 def guided_insertion(wc: Workcell, rng: np.random.Generator,
                      params: GuidedParams | None = None, on_tick=None) -> GuidedResult:
     """Run the scripted insertion in the current scene. on_tick(StepInfo) may observe it."""
@@ -96,7 +91,7 @@ def guided_insertion(wc: Workcell, rng: np.random.Generator,
     while wc.data.time - t0 < P.timeout_s:
         t = wc.data.time - t0
         e = _error(g, wc.tcp_pose())
-        integ = _integrate(integ, e, P.integral_gain * dt)
+        integ = integrate_xyyaw(integ, e, P.integral_gain * dt)
         w = 2 * math.pi * P.wiggle_hz * t
         # Wiggle only once pushing: while hovering it would only spoil the alignment.
         wig = np.zeros(3) if not descending else np.array([P.wiggle_xy_m * math.sin(w + phase[0]), P.wiggle_xy_m * math.sin(1.3 * w + phase[1]),
@@ -109,7 +104,7 @@ def guided_insertion(wc: Workcell, rng: np.random.Generator,
         z_cmd = max(floor, z_cmd - P.descend_speed * dt)
         target = np.array([g[0] + integ[0] + wig[0], g[1] + integ[1] + wig[1], z_cmd,
                            g[3] + integ[2] + wig[2]])
-        info = wc.step(target)
+        info = wc.step(target, track=False)
         steps += 1
         if on_tick is not None:
             on_tick(info)
@@ -125,8 +120,8 @@ def guided_insertion(wc: Workcell, rng: np.random.Generator,
         z_c = g[2] + min(P.centre_lift_m, 0.15 * wc.depth_m)
         t_c = wc.data.time
         while wc.data.time - t_c < P.centre_s:
-            integ = _integrate(integ, _error(g, wc.tcp_pose()), P.integral_gain * dt)
-            info = wc.step(np.array([g[0] + integ[0], g[1] + integ[1], z_c, g[3] + integ[2]]))
+            integ = integrate_xyyaw(integ, _error(g, wc.tcp_pose()), P.integral_gain * dt)
+            info = wc.step(np.array([g[0] + integ[0], g[1] + integ[1], z_c, g[3] + integ[2]]), track=False)
             steps += 1
             if on_tick is not None:
                 on_tick(info)
@@ -135,7 +130,7 @@ def guided_insertion(wc: Workcell, rng: np.random.Generator,
         # Back down onto the floor with the centring correction frozen, so the plug is seated.
         t_c = wc.data.time
         while wc.data.time - t_c < P.reseat_s:
-            info = wc.step(np.array([g[0] + integ[0], g[1] + integ[1], g[2] - P.reseat_push_m, g[3] + integ[2]]))
+            info = wc.step(np.array([g[0] + integ[0], g[1] + integ[1], g[2] - P.reseat_push_m, g[3] + integ[2]]), track=False)
             steps += 1
             if on_tick is not None:
                 on_tick(info)

@@ -41,6 +41,13 @@ class WorkcellConfig:
     # (3 mm: about 5 N of push. At 6 mm friction on the top face held the plug against the
     # c2f wiggle: 41/48 vs 48/48 c2f rollouts driven by true or 1 mm-noisy Δp on cross, key,
     # round-1 and type-c, 6 seeds each.)
+    # Integral tracking of the commanded tip in x, y, yaw (1/s; 0 = the bare joint servo).
+    # The joint-space servo turns the bounded downward push into a sideways lean of about
+    # the push depth: a plug on a socket's top face 2.5-6 mm off, sent to the hole, stops
+    # ~3 mm short whatever the friction or joint gains and drops in 2 of 36 times; tracked
+    # at 20 /s, 36 of 36 within one 0.4 s phase-3 move (6 /s: 34; tools/servo_lean.py,
+    # results/workcell/servo_lean.json). A real arm's Cartesian impedance has no such lean.
+    track_gain: float = 20.0
     kp: tuple[float, ...] = (450.0, 450.0, 350.0, 350.0, 200.0, 200.0, 200.0)
     kv_ratio: float = 0.1                # joint damping gain = kv_ratio * kp
     friction: float = 0.4

@@ -71,6 +71,14 @@ class _Ids:
     arm_dadr: np.ndarray = field(default_factory=lambda: np.arange(7))
 
 
+def integrate_xyyaw(integ: np.ndarray, e: np.ndarray, gain_dt: float, *, bound_m: float = 0.003,
+                    bound_rad: float = 0.003) -> np.ndarray:
+    """One step of an integral term on an (x, y, yaw) error (m, m, rad), each component
+    bounded (default ±3 mm / ±3 mrad) so a blocked tip cannot wind it up."""
+    b = np.array([bound_m, bound_m, bound_rad])
+    return np.clip(integ + gain_dt * e, -b, b)
+
+
 class Workcell:
     """Panda + plug + socket + distractors + two wrist cameras, for one object."""
 
@@ -115,6 +123,7 @@ class Workcell:
         self.n_sub = max(1, int(round(self.cfg.ctrl_dt / m.opt.timestep)))
         self.q_cmd = panda.Q_NOMINAL.copy()
         self.p_cmd = np.zeros(4)
+        self._track_bias = np.zeros(3)      # x, y, yaw correction of the tracking loop (m, rad)
         self.divergences: list[DivergenceEvent] = []
         self._last_contact_t = -1.0
         self._good_state: np.ndarray | None = None
@@ -322,6 +331,7 @@ class Workcell:
         mujoco.mj_forward(self.model, d)
         self.p_cmd = self.tcp_pose()
         self.p_cmd[3] = pose[3]          # keep the caller's yaw branch (continuity)
+        self._track_bias[:] = 0.0
         self._good_state = self._get_state()
         return res.ok
 
@@ -343,10 +353,15 @@ class Workcell:
         return None
 
     def step(self, p_target: np.ndarray, *, max_lin_speed: float | None = None,
-             ctrl_dt: float | None = None) -> StepInfo:
+             ctrl_dt: float | None = None, track: bool = True) -> StepInfo:
         """One control tick: move the command towards p_target at bounded speed, IK, servo.
 
         ctrl_dt overrides the tick length (free-space sweeps use a coarser one).
+        Tracking (cfg.track_gain > 0 and track): once the command has arrived at p_target
+        in x, y and yaw, the measured tip's x, y, yaw error is integrated into the IK
+        target, so the tip ends where it was sent even while pressed onto a surface
+        (the bare servo leans it sideways by about the push depth). track=False runs the
+        bare servo (and clears the correction), for callers with their own outer loop.
         Compliance: the commanded tip never runs more than cfg.max_push_m below the
         measured tip, so pushing into a surface saturates at a bounded force instead of
         winding up. Yaw targets are continuous (not wrapped) angles.
@@ -363,7 +378,18 @@ class Workcell:
         d[3] = float(np.clip(d[3], -cfg.max_yaw_speed * dt, cfg.max_yaw_speed * dt))
         self.p_cmd = self.p_cmd + d
         self.p_cmd[2] = max(self.p_cmd[2], p_meas[2] - cfg.max_push_m)
-        res = self.kin.solve(self.p_cmd, self.q_cmd, max_iter=8)
+        ik_target = self.p_cmd
+        if track and cfg.track_gain > 0:
+            # Integrating only after arrival keeps a command in transit from winding it up.
+            e = self.p_cmd - p_meas
+            if math.hypot(d[0], d[1]) < 1e-7 and abs(d[3]) < 1e-7:
+                self._track_bias = integrate_xyyaw(self._track_bias, e[[0, 1, 3]], cfg.track_gain * dt,
+                                                   bound_m=0.005, bound_rad=0.01)
+            b = self._track_bias
+            ik_target = self.p_cmd + np.array([b[0], b[1], 0.0, b[2]])
+        else:
+            self._track_bias[:] = 0.0
+        res = self.kin.solve(ik_target, self.q_cmd, max_iter=8)
         # Velocity feed-forward: MuJoCo's position servo damps -kv*qdot, which at the
         # command's speed lags kv/kp*qdot behind (mm of lateral error at 3 cm/s).
         # Shifting the reference by kv/kp*qdot_ref turns it into kp*e + kv*(qdot_ref - qdot).
@@ -397,6 +423,7 @@ class Workcell:
         self.q_cmd = self.data.qpos[self.ids.arm_qadr].copy()
         self.data.ctrl[:7] = self.q_cmd
         self.p_cmd = self.tcp_pose()
+        self._track_bias[:] = 0.0
         mujoco.mj_forward(self.model, self.data)
 
     def move_to(self, p_target: np.ndarray, *, tol_m: float = 0.001, tol_rad: float = 0.01,

@@ -38,16 +38,24 @@ def test_c2f_with_true_delta_inserts_and_records_phases():
     assert ok >= 4
 
 
-def test_direct_motion_with_true_delta_mostly_fails():
-    """The paper's motion-planner ablation: straight to the goal snags on the socket."""
+def _biased_predictor(box, wc, bias_m):
+    """True Δp with a constant error of bias_m along the TCP's x axis (an estimate that
+    is off by more than the 0.5 mm clearance, as every learned one sometimes is)."""
+    return lambda a, b: (box["r"].true_delta(wc.tcp_pose()) + np.array([bias_m, 0.0, 0.0, 0.0]))[None]
+
+
+def test_direct_motion_misses_on_an_estimate_c2f_recovers_from():
+    """The paper's motion-planner ablation: moving straight to an estimate 2.5 mm off (beyond the 1 mm chamfer)
+    leaves the plug on the top face; c2f's contact wiggle finds the hole from the same one."""
     wc = Workcell(resolve_object("rectangle"))
-    ok = 0
-    for seed in range(3):
-        box = {}
-        r = InsertionRollout(wc, _gt_predictor(box, wc), RolloutConfig(controller="direct"), seed=seed)
-        box["r"] = r
-        ok += r.run()["success"]
-    assert ok <= 1
+    ok = {"direct": 0, "c2f": 0}
+    for ctrl in ok:
+        for seed in range(3):
+            box = {}
+            r = InsertionRollout(wc, _biased_predictor(box, wc, 0.0025), RolloutConfig(controller=ctrl), seed=seed)
+            box["r"] = r
+            ok[ctrl] += r.run()["success"]
+    assert ok["direct"] == 0 and ok["c2f"] >= 2, ok
 
 
 def test_perturbation_moves_socket_once():

@@ -63,6 +63,34 @@ def test_measured_pose_follows_motion(wc_rect):
     assert np.allclose(wc.tcp_pose(), g + [0, 0, 0.03, 0], atol=[1e-3, 1e-3, 1e-3, 0.01])
 
 
+def _drops_in_from_top_face(wc: Workcell, off_m: float, ang: float) -> bool:
+    """Plug lowered onto the socket's top face off_m from the hole, then one 0.4 s move to
+    the true goal pressing 5 mm down (a c2f phase-3 move): did the tip enter the hole?"""
+    g = wc.goal_true()
+    p = g.copy()
+    p[:2] += off_m * np.array([math.cos(ang), math.sin(ang)])
+    p[2] += 0.02
+    wc.teleport(p)
+    wc.move_to(np.r_[p[:2], g[2] + 0.005, p[3]], timeout_s=1.0)
+    assert wc.tcp_pose()[2] - g[2] > wc.depth_m - 0.0005, "start must rest on the top face"
+    wc.move_to(np.array([g[0], g[1], wc.tcp_pose()[2] - 0.005, g[3]]), timeout_s=0.4)
+    return bool(wc.tcp_pose()[2] - g[2] < wc.depth_m - 0.002)
+
+
+def test_tracking_takes_a_pressed_plug_where_it_is_sent():
+    """The bare joint servo leans a pressed tip ~3 mm sideways (it stays on the top face);
+    the default arm integrates that error away and the plug drops into the hole."""
+    starts = [(0.003, 0.3), (0.004, 1.9), (0.005, 3.4), (0.006, 5.0)]
+    out = {}
+    for gain in (0.0, WorkcellConfig.track_gain):
+        wc = Workcell(resolve_object("key"), WorkcellConfig(track_gain=gain))
+        wc.randomize(np.random.default_rng(3))
+        out[gain] = [_drops_in_from_top_face(wc, off, ang) for off, ang in starts]
+    assert WorkcellConfig.track_gain > 0
+    assert all(out[WorkcellConfig.track_gain]), out
+    assert sum(out[0.0]) <= 1, out
+
+
 @pytest.mark.parametrize("name", ["rectangle", "round-1", "key", "ethernet", "type-c", "automate-00417"])
 def test_guided_insertion_succeeds(name):
     wc = Workcell(resolve_object(name))
