@@ -43,6 +43,11 @@ class CollectConfig:
     sweep_speed: float = 0.15          # m/s between sweep targets
     sweep_ctrl_dt: float = 0.02        # s; free space needs no 100 Hz command updates
     wiggle_speed: float = 0.05         # m/s for the scripted wiggle operator
+    # Rubbing gestures aim at |offset| = 0.9 * region * u**wiggle_rub_power, u ~ U(0, 1):
+    # 2 (default) keeps most of them within 2 mm of the hole; 1 spreads them evenly out to
+    # 9 mm, i.e. more frames of a plug resting on the top face well off the hole.
+    wiggle_rub_power: float = 2.0
+    wiggle_lift_to_move: bool = False  # lift over the top face before an off-hole gesture
     clear_margin_m: float = 0.006      # sweep keep-out around the socket and distractors
     tags: list[str] = field(default_factory=list)
 
@@ -51,6 +56,8 @@ class CollectConfig:
             raise ValueError(f"hz must be within 1..60 Hz of simulated time, got {self.hz}")
         if int(self.episode_samples) < 1:
             raise ValueError(f"episode_samples must be >= 1, got {self.episode_samples}")
+        if not 0.25 <= float(self.wiggle_rub_power) <= 4.0:
+            raise ValueError(f"wiggle_rub_power must be within 0.25..4, got {self.wiggle_rub_power}")
 
 
 class Collector:
@@ -278,19 +285,26 @@ def collect_sweep(wc: Workcell, out_dir: str | Path, n_samples: int, goal: GoalR
 
 # ------------------------------------------------------------------------ wiggle
 def scripted_wiggle(goal: np.ndarray, top_z: float, depth: float, rng: np.random.Generator,
-                    region: WiggleRegion | None = None) -> Iterator[np.ndarray]:
+                    region: WiggleRegion | None = None, rub_power: float = 2.0,
+                    lift_to_move: bool = False) -> Iterator[np.ndarray]:
     """An endless stream of erratic operator targets near the goal, one per control tick.
 
-    Gestures of 0.2-1.0 s each aim at a random offset (mostly small: |offset| ~ 1 cm * u^2),
+    Gestures of 0.2-1.0 s each aim at a random offset (|offset| ~ 1 cm * u^rub_power:
+    mostly small at the default 2),
     with jitter, and at a height from just touching the socket top down into the hole,
     so the plug rubs, slides on the chamfer, drops in and gets pulled out again.
+    lift_to_move: a pressing gesture aimed off the hole first lifts the plug 3 mm over the
+    top face and moves there (0.35 s). Without it a plug that has dropped into the hole
+    stays in it, pressed against the wall, through every later rubbing gesture until one
+    of the occasional lifting ones: 80 % of the frames lie within 3 mm of the axis, and few
+    show the plug resting on the top face well off the hole.
     """
     region = region or WiggleRegion()
     g = np.asarray(goal, dtype=float)
     while True:
         # A third of the gestures aim (nearly) at the hole and go in; the rest rub around it.
         near = rng.uniform() < 0.35
-        r = (0.0005 if near else region.xy_m * 0.9) * rng.uniform(0, 1) ** 2
+        r = 0.0005 * rng.uniform(0, 1) ** 2 if near else region.xy_m * 0.9 * rng.uniform(0, 1) ** rub_power
         a = rng.uniform(-math.pi, math.pi)
         off = np.array([r * math.cos(a), r * math.sin(a)])
         yaw = rng.normal(0.0, math.radians(0.5)) if near else rng.uniform(-region.yaw_rad, region.yaw_rad)
@@ -298,6 +312,9 @@ def scripted_wiggle(goal: np.ndarray, top_z: float, depth: float, rng: np.random
         # now and then lifting clear so the plug comes out and is pushed in again.
         z = top_z + rng.uniform(0.001, 0.004) if rng.uniform() < 0.15 else top_z - rng.uniform(0.1, 1.2) * depth
         n = int(rng.uniform(0.2, 1.0) / 0.01)
+        if lift_to_move and not near and z < top_z:
+            for _ in range(35):
+                yield np.array([g[0] + off[0], g[1] + off[1], top_z + 0.003, g[3] + yaw])
         f = rng.uniform(3, 8)
         ph = rng.uniform(0, 2 * math.pi, size=3)
         amp = rng.uniform(0.0005, 0.0025)
@@ -333,7 +350,9 @@ def collect_wiggle(wc: Workcell, out_dir: str | Path, n_samples: int, goal: Goal
     start[2] = top_z + 0.004
     wc.teleport(start)
     col.resync()
-    stream = targets if targets is not None else scripted_wiggle(g, top_z, depth, rng, region)
+    stream = targets if targets is not None else scripted_wiggle(g, top_z, depth, rng, region,
+                                                                 rub_power=cfg.wiggle_rub_power,
+                                                                 lift_to_move=cfg.wiggle_lift_to_move)
     contact = 0
     ticks = 0
     try:

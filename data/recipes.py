@@ -39,6 +39,8 @@ class Recipe:
     hz: float = 15.0
     cam_fovy_deg: float = WorkcellConfig.cam_fovy_deg      # wrist camera fov (deg)
     cam_offsamples: int = WorkcellConfig.cam_offsamples    # MSAA samples (0 = aliased)
+    wiggle_rub_power: float = CollectConfig.wiggle_rub_power  # reach of the rubbing gestures
+    wiggle_lift_to_move: bool = CollectConfig.wiggle_lift_to_move
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -62,6 +64,8 @@ def expand_objects(names: list[str]) -> list[ObjectSpec]:
 def build(recipe: Recipe, out_dir: str | Path, *, progress=None,
           cancel: threading.Event | None = None, log=None) -> dict:
     """Build (or finish building) the dataset. Returns a summary; writes RECIPE.json."""
+    cfg = CollectConfig(hz=recipe.hz, wiggle_rub_power=recipe.wiggle_rub_power,  # validates first
+                        wiggle_lift_to_move=recipe.wiggle_lift_to_move)
     out = Path(out_dir)
     if out.exists() and not out.is_dir():
         raise NotADirectoryError(f"dataset path {out} exists and is not a directory")
@@ -74,7 +78,6 @@ def build(recipe: Recipe, out_dir: str | Path, *, progress=None,
     total = len(units) * per_unit
     done_samples = 0
     t0 = time.time()
-    cfg = CollectConfig(hz=recipe.hz)
     failures = []
     for i, (spec, k) in enumerate(units):
         if cancel is not None and cancel.is_set():

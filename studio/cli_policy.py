@@ -38,8 +38,11 @@ def cmd_collect_dataset(a) -> int:
         if a.msaa < 0:
             _die(f"--msaa must be >= 0, got {a.msaa}")
         cam["cam_offsamples"] = a.msaa
+    if not 0.25 <= a.wiggle_rub_power <= 4.0:
+        _die(f"--wiggle-rub-power must be within 0.25..4, got {a.wiggle_rub_power}")
     r = Recipe(objects=a.objects.split(","), scenes_per_object=a.scenes, sweep_per_scene=a.sweep,
-               wiggle_per_scene=a.wiggle, seed=a.seed, image_size=a.size, hz=a.hz, **cam)
+               wiggle_per_scene=a.wiggle, seed=a.seed, image_size=a.size, hz=a.hz,
+               wiggle_rub_power=a.wiggle_rub_power, wiggle_lift_to_move=a.wiggle_lift_to_move, **cam)
     total = 1  # set on first callback
     bar, cb = _progress_bar(total, "dataset")
 
@@ -304,6 +307,12 @@ def add_commands(sub, collect_sub) -> None:
     s.add_argument("--fov", type=float, default=None, help="wrist camera vertical fov (deg; default: the workcell's)")
     s.add_argument("--msaa", type=int, default=None,
                    help="multisample anti-aliasing samples (0 = off; default: the workcell's)")
+    s.add_argument("--wiggle-rub-power", type=float, default=2.0,
+                   help="rubbing gestures aim at 9 mm * u**P off the hole (2: mostly within 2 mm; "
+                        "1: evenly out to 9 mm, more top-face frames)")
+    s.add_argument("--wiggle-lift-to-move", action="store_true",
+                   help="the scripted operator lifts the plug over the top face before a gesture "
+                        "aimed off the hole (else a plug in the hole stays in it)")
     s.set_defaults(fn=cmd_collect_dataset)
 
     s = sub.add_parser("train", help="train (or fine-tune with --init) the Δp policy")

@@ -125,6 +125,23 @@ def test_wiggle_stays_close_and_in_contact(scene, tmp_path):
     assert st["integrity_ok"], st["problems"]
 
 
+def test_wiggle_lift_and_rub_power_put_more_frames_on_the_top_face(scene, tmp_path):
+    """An operator who lifts before an off-hole gesture and aims evenly out to 9 mm
+    (--wiggle-lift-to-move --wiggle-rub-power 1) records more frames of the plug well off
+    the hole than the default one, from the same seed; a bad power is refused up front."""
+    wc, goal = scene
+    far = {}
+    for name, cfg in (("default", CollectConfig()),
+                      ("lift, power 1", CollectConfig(wiggle_rub_power=1.0, wiggle_lift_to_move=True))):
+        out = tmp_path / name.replace(", ", "_").replace(" ", "")
+        collect_wiggle(wc, out, 300, goal, seed=5, cfg=cfg)
+        tcp = np.concatenate([r.T_world_tcp for r in _read_all(out)])
+        far[name] = float((np.hypot(*(tcp[:, :2] - np.asarray(goal.p_goal)[:2]).T) > 0.003).mean())
+    assert far["lift, power 1"] > far["default"] + 0.1, far
+    with pytest.raises(ValueError, match="wiggle_rub_power"):
+        CollectConfig(wiggle_rub_power=9.0)
+
+
 def _socket_centroid(wc, cam):
     r = mujoco.Renderer(wc.model, 96, 96)
     r.enable_segmentation_rendering()
