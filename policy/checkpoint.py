@@ -125,6 +125,22 @@ def _sha256(data: bytes) -> str:
 
 
 @functools.lru_cache(maxsize=1)
+def source_digest() -> str:
+    """sha256 (first 16 hex) over the simulator, data and policy sources and the object
+    library: what a simulated result depends on, unlike ``code_version``, which any commit
+    (or a results file being rewritten) changes."""
+    import hashlib
+
+    root = Path(__file__).resolve().parents[1]
+    h = hashlib.sha256()
+    for sub in ("sim", "data", "policy"):
+        for f in sorted((root / sub).rglob("*")):
+            if f.is_file() and f.suffix in (".py", ".toml", ".json") and "__pycache__" not in f.parts:
+                h.update(str(f.relative_to(root)).encode())
+                h.update(f.read_bytes())
+    return h.hexdigest()[:16]
+
+
 def code_version() -> str:
     """``git describe --always --dirty`` of the source tree, else the package version."""
     here = Path(__file__).resolve().parent

@@ -59,7 +59,7 @@ class Cancelled(Exception):
 def finetune(spec: ObjectSpec, init_ckpt: str | Path, out_ckpt: str | Path, work_dir: str | Path,
              cfg: FinetuneConfig | None = None, *, progress: StageProgress | None = None,
              cancel: threading.Event | None = None, image_size: int | None = None) -> dict:
-    from policy.checkpoint import atomic_write_bytes, load_checkpoint, read_meta
+    from policy.checkpoint import atomic_write_bytes, code_version, load_checkpoint, read_meta, source_digest
     from policy.rollout import PolicyPredictor
     from policy.train import TrainConfig, train
     from data.dataset import DeltaPoseDataset
@@ -161,7 +161,8 @@ def finetune(spec: ObjectSpec, init_ckpt: str | Path, out_ckpt: str | Path, work
               "before": before, "after": after, "after_random_socket": after_random,
               "stage_wall_s": times, "config": cfg.to_dict(),
               "init_ckpt": str(init_ckpt), "init_sha256": read_meta(init_ckpt)["weights_sha256"],
-              "out_ckpt": str(out_ckpt),
+              "out_ckpt": str(out_ckpt), "workcell": wc.cfg.to_dict(), "code_version": code_version(),
+              "source_sha256": source_digest(),
               "train": {k: v for k, v in summary.items() if k != "val_history"}}
     atomic_write_bytes(work / "finetune.json", json.dumps(result, indent=1, default=str).encode())
     return result

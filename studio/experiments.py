@@ -219,13 +219,17 @@ def run_experiment(name: str, *, trials: int | None = None, checkpoint: str | No
 
 
 def _finished_finetune(work: Path, init_sha: str, cfg) -> dict | None:
-    """The object's earlier fine-tuning result when it used the same init weights and
-    config (a restarted table skips it), else None."""
+    """The object's earlier fine-tuning result when it used the same init weights, config
+    and simulator/data/policy sources (`source_digest`: physics, registration and training
+    code; a restarted table skips it), else None."""
+    from policy.checkpoint import source_digest
+
     try:
         res = json.loads((work / "finetune.json").read_text())
     except (OSError, ValueError):
         return None
-    same = res.get("init_sha256") == init_sha and res.get("config") == json.loads(json.dumps(cfg.to_dict()))
+    same = (res.get("init_sha256") == init_sha and res.get("config") == json.loads(json.dumps(cfg.to_dict()))
+            and res.get("source_sha256") == source_digest())
     return res if same and res.get("after") else None
 
 

@@ -153,16 +153,24 @@ def test_train_cli_tiny_run_and_resume(tmp_path):
 
 
 def test_finetune_table_reuses_only_a_matching_finished_object(tmp_path):
-    """A restarted Table III skips an object whose result used the same init weights and
-    config, and redoes it when either differs or the result is incomplete."""
+    """A restarted Table III skips an object whose result used the same init weights,
+    config and simulator/policy sources, and redoes it when any differs or the result is
+    incomplete."""
+    from policy.checkpoint import source_digest
     from policy.finetune import FinetuneConfig
     from studio.experiments import _finished_finetune
 
     cfg = FinetuneConfig(steps=400, eval_trials=10, eval_random_socket=True)
-    res = {"init_sha256": "abc", "config": cfg.to_dict(), "after": {"successes": 3, "trials": 10}}
+    res = {"init_sha256": "abc", "config": cfg.to_dict(), "after": {"successes": 3, "trials": 10},
+           "source_sha256": source_digest()}
     (tmp_path / "finetune.json").write_text(json.dumps(res))
     assert _finished_finetune(tmp_path, "abc", cfg)["after"]["successes"] == 3
     assert _finished_finetune(tmp_path, "other-weights", cfg) is None
+    (tmp_path / "finetune.json").write_text(json.dumps({**res, "source_sha256": "older-physics"}))
+    assert _finished_finetune(tmp_path, "abc", cfg) is None
+    (tmp_path / "finetune.json").write_text(json.dumps({k: v for k, v in res.items() if k != "source_sha256"}))
+    assert _finished_finetune(tmp_path, "abc", cfg) is None
+    (tmp_path / "finetune.json").write_text(json.dumps(res))
     assert _finished_finetune(tmp_path, "abc", FinetuneConfig(steps=800, eval_trials=10, eval_random_socket=True)) is None
     (tmp_path / "finetune.json").write_text(json.dumps({**res, "after": None}))
     assert _finished_finetune(tmp_path, "abc", cfg) is None
