@@ -34,6 +34,12 @@ StageProgress = Callable[[str, int, int, dict], None]
 class FinetuneConfig:
     sim_minutes: float = 4.0          # of targeted data at 15 Hz
     wiggle_fraction: float = 0.2
+    # The scripted operator lifts before off-hole gestures and aims evenly out to 9 mm, so
+    # the targeted wiggle shows the plug on the top face well off the hole (53 % of frames
+    # > 3 mm off against 18 % with the default operator), where the generalist's failures
+    # rest (data.collect.scripted_wiggle).
+    wiggle_rub_power: float = 1.0
+    wiggle_lift_to_move: bool = True
     # 400 steps at lr 1e-4 and 800 at 3e-4 both gave 2/10 on automate-00417 from the v4
     # generalist (measured): the faster one is the default.
     steps: int = 400
@@ -94,7 +100,8 @@ def finetune(spec: ObjectSpec, init_ckpt: str | Path, out_ckpt: str | Path, work
     t = time.time()
     n_total = int(round(cfg.sim_minutes * 60 * 15))
     n_wiggle = int(round(cfg.wiggle_fraction * n_total))
-    ccfg = CollectConfig(hz=15.0, shuffle_appearance=True, shuffle_every=4)
+    ccfg = CollectConfig(hz=15.0, shuffle_appearance=True, shuffle_every=4,
+                         wiggle_rub_power=cfg.wiggle_rub_power, wiggle_lift_to_move=cfg.wiggle_lift_to_move)
     data_dir = work / "data"
     if data_dir.exists() and any(data_dir.iterdir()):
         # A previous run's data would be trained on again (new episodes take free names
