@@ -24,10 +24,14 @@
 #   then the goals of DATA2 re-registered centred in the clearance (labels only: the old
 #   registration read the plug pressed onto a wall, 0.49 mm off the axis towards world +x),
 #   into DATA3, a hard-linked copy of DATA2 with its own index, and
-#     6. 3000 steps from stage 5 at lr 1e-4, Δψ weighted 2 (the shipped v7)
-#   (Collections made today register centred goals already, so on a fresh run the re-
-#   registration moves goals by < 0.15 mm and stages 1-4 see centred labels, unlike the
-#   shipped history. In all about 2 h 15 min of training on 2 idle cores: over the hour
+#     6. 3000 steps from stage 5 at lr 1e-4, Δψ weighted 2 (v7)
+#   then the arm tracks its commanded tip (WorkcellConfig.track_gain; before, the joint
+#   servo leaned a pressed plug ~3 mm sideways, so wiggle frames of the plug on the top face
+#   sat mostly on one side of the hole), 28,800 wiggle samples collected with it (DATA4), and
+#     7. 4000 steps from stage 6 on DATA3 + DATA4 at lr 1e-4, Δψ weighted 2 (the shipped v8)
+#   (Collections made today register centred goals already and wiggle with the tracking
+#   arm, so on a fresh run the re-registration moves goals by < 0.15 mm, stages 1-4 see
+#   centred labels and DATA/DATA2's wiggle is tracked too, unlike the shipped history. In all about 2 h 30 min of training on 2 idle cores: over the hour
 #   aimed for; a from-scratch run straight at the new cameras with the yaw fixes was not
 #   tried and might need fewer steps.)
 set -euo pipefail
@@ -35,6 +39,7 @@ cd "$(dirname "$0")/.."
 DATA=${DATA:-runs/pretrain_data_v2}
 DATA2=${DATA2:-runs/pretrain_data_v3}
 DATA3=${DATA3:-runs/pretrain_data_v3c}
+DATA4=${DATA4:-runs/wiggle_tracked_v1}
 OUT=${OUT:-runs/generalist/generalist.safetensors}
 WORK=$(dirname "$OUT")
 export MUJOCO_GL=egl
@@ -57,5 +62,8 @@ if [ ! -f "$DATA3/RECENTRED" ]; then
   rm -rf "$DATA3" && cp -al "$DATA2" "$DATA3" && rm -f "$DATA3"/index.sqlite* && cp "$DATA2/index.sqlite" "$DATA3/"
   .venv/bin/python tools/recentre_goals.py "$DATA3" && touch "$DATA3/RECENTRED"
 fi
-.venv/bin/studio train --data "$DATA3" "${COMMON[@]:2}" --init "$WORK/stage5.safetensors" --out "$OUT" \
-  --steps 3000 --lr 1e-4 --yaw-weight 2 --val-every 1500 --seed 5
+.venv/bin/studio train --data "$DATA3" "${COMMON[@]:2}" --init "$WORK/stage5.safetensors" \
+  --out "$WORK/stage6.safetensors" --steps 3000 --lr 1e-4 --yaw-weight 2 --val-every 1500 --seed 5
+.venv/bin/studio collect dataset --objects train --scenes 6 --sweep 0 --wiggle 240 --out "$DATA4" --seed 7
+.venv/bin/studio train --data "$DATA3" "$DATA4" "${COMMON[@]:2}" --init "$WORK/stage6.safetensors" --out "$OUT" \
+  --steps 4000 --lr 1e-4 --yaw-weight 2 --val-every 2000 --seed 6
