@@ -48,6 +48,13 @@ class WorkcellConfig:
     # at 20 /s, 36 of 36 within one 0.4 s phase-3 move (6 /s: 34; tools/servo_lean.py,
     # results/workcell/servo_lean.json). A real arm's Cartesian impedance has no such lean.
     track_gain: float = 20.0
+    # Horizontal error the tracking loop leaves alone (m): within it the tip keeps the bare
+    # servo's sideways compliance, so the 1 mm chamfer can still steer a plug into a tight
+    # hole; beyond it the lean is integrated away. Exact tracking (0) made the arm stiff:
+    # 0.1 mm clearance 17/40 against 32/40 untracked; 0.5 / 1.0 / 1.5 mm: 27 / 28 / 33 of 40
+    # with 0.5 mm clearance unchanged (36-37/40), zero-shot 127 -> 137/150 at 1.5 mm
+    # (docs/RESULTS.md, "The arm's lean under a push").
+    track_deadband_m: float = 0.0015
     kp: tuple[float, ...] = (450.0, 450.0, 350.0, 350.0, 200.0, 200.0, 200.0)
     kv_ratio: float = 0.1                # joint damping gain = kv_ratio * kp
     friction: float = 0.4

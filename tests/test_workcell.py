@@ -91,6 +91,29 @@ def test_tracking_takes_a_pressed_plug_where_it_is_sent():
     assert sum(out[0.0]) <= 1, out
 
 
+def test_tracking_dead_band_leaves_the_arm_compliant_near_its_command():
+    """Pressed onto the top face away from the hole, the bare servo leans ~3 mm off its
+    command; exact tracking removes all of it; the default dead band removes the lean down
+    to the band (1.5 mm), inside which the tip stays as compliant as the bare servo."""
+    def lean_mm(**kw):
+        wc = Workcell(resolve_object("key"), WorkcellConfig(**kw))
+        wc.randomize(np.random.default_rng(3))
+        g = wc.goal_true()
+        p = g + np.array([0.0, 0.0, 0.02, 0.0])
+        p[:2] += 0.009 * np.array([math.cos(1.0), math.sin(1.0)])   # on the face, clear of the hole
+        wc.teleport(p)
+        target = np.r_[p[:2], g[2] + wc.depth_m - 0.005, p[3]]
+        wc.move_to(target, timeout_s=1.5)
+        assert wc.tcp_pose()[2] - g[2] > wc.depth_m - 0.0005, "must rest on the top face"
+        return 1000 * math.hypot(*(wc.tcp_pose()[:2] - target[:2]))
+
+    bare, exact, banded = lean_mm(track_gain=0.0), lean_mm(track_deadband_m=0.0), lean_mm()
+    band_mm = 1000 * WorkcellConfig.track_deadband_m
+    assert bare > 2.0, bare
+    assert exact < 0.3, exact
+    assert band_mm - 0.3 < banded < band_mm + 0.2, (banded, band_mm)
+
+
 @pytest.mark.parametrize("name", ["rectangle", "round-1", "key", "ethernet", "type-c", "automate-00417"])
 def test_guided_insertion_succeeds(name):
     wc = Workcell(resolve_object(name))

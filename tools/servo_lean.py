@@ -25,9 +25,10 @@ SETTINGS = {
     "bare servo, push 1.5 mm": {"track_gain": 0.0, "max_push_m": 0.0015},
     "bare servo, friction 0.2": {"track_gain": 0.0, "friction": 0.2},
     "bare servo, joint kp x2": {"track_gain": 0.0, "kp": "x2"},
-    "track_gain 6": {"track_gain": 6.0},
-    "track_gain 10": {"track_gain": 10.0},
-    "track_gain 20 (default)": {"track_gain": 20.0},
+    "track_gain 6, no dead band": {"track_gain": 6.0, "track_deadband_m": 0.0},
+    "track_gain 10, no dead band": {"track_gain": 10.0, "track_deadband_m": 0.0},
+    "track_gain 20, no dead band": {"track_gain": 20.0, "track_deadband_m": 0.0},
+    "track_gain 20, dead band 1.5 mm (default)": {"track_gain": 20.0, "track_deadband_m": 0.0015},
 }
 
 
@@ -71,7 +72,7 @@ def main() -> int:
         for name in a.objects.split(","):
             r = {"setting": label, **run(name, kw)}
             rows.append(r)
-            print(f"{label:28s} {name:16s} inserted {r['inserted']:2d}/12  "
+            print(f"{label:44s} {name:16s} inserted {r['inserted']:2d}/12  "
                   f"others {r['mean_error_mm_not_inserted']} mm", flush=True)
     out = Path(a.json)
     out.parent.mkdir(parents=True, exist_ok=True)
