@@ -141,6 +141,7 @@ def source_digest() -> str:
     return h.hexdigest()[:16]
 
 
+@functools.lru_cache(maxsize=1)
 def code_version() -> str:
     """``git describe --always --dirty`` of the source tree, else the package version."""
     here = Path(__file__).resolve().parent

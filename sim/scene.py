@@ -45,7 +45,8 @@ class WorkcellConfig:
     # The joint-space servo turns the bounded downward push into a sideways lean of about
     # the push depth: a plug on a socket's top face 2.5-6 mm off, sent to the hole, stops
     # ~3 mm short whatever the friction or joint gains and drops in 2 of 36 times; tracked
-    # at 20 /s, 36 of 36 within one 0.4 s phase-3 move (6 /s: 34; tools/servo_lean.py,
+    # exactly at 20 /s, 36 of 36 within one 0.4 s phase-3 move (6 /s: 34; with the dead band
+    # below 25 of 36, the rest left for the c2f wiggle; tools/servo_lean.py,
     # results/workcell/servo_lean.json). A real arm's Cartesian impedance has no such lean.
     track_gain: float = 20.0
     # Horizontal error the tracking loop leaves alone (m): within it the tip keeps the bare

@@ -381,11 +381,11 @@ class Workcell:
         ik_target = self.p_cmd
         if track and cfg.track_gain > 0:
             # Integrating only after arrival keeps a command in transit from winding it up.
-            e = self.p_cmd - p_meas
-            n = math.hypot(e[0], e[1])
-            if cfg.track_deadband_m > 0:
-                e[:2] *= max(0.0, n - cfg.track_deadband_m) / n if n > 0 else 0.0
             if math.hypot(d[0], d[1]) < 1e-7 and abs(d[3]) < 1e-7:
+                e = self.p_cmd - p_meas
+                n = math.hypot(e[0], e[1])
+                if cfg.track_deadband_m > 0:
+                    e[:2] *= max(0.0, n - cfg.track_deadband_m) / n if n > 0 else 0.0
                 self._track_bias = integrate_xyyaw(self._track_bias, e[[0, 1, 3]], cfg.track_gain * dt,
                                                    bound_m=0.005, bound_rad=0.01)
             b = self._track_bias
