@@ -4,8 +4,10 @@ and evaluate before and after on the same seeds. Every stage reports its wall ti
 
 Stages (each reported through `progress(stage, done, total, info)` and cancellable):
   register  scripted guided insertion in one randomised scene (the "single manual reset")
-  collect   sweep (80 %) + scripted wiggle (20 %) around that goal at 15 Hz; distractors,
-            lights and table colour are re-drawn now and then, the socket never moves
+  collect   sweep (55 %) + scripted wiggle (20 %) around that goal + the init policy's own
+            c2f attempts (25 %, "rollout" episodes labelled from the registered goal), all
+            at 15 Hz; distractors, lights and table colour are re-drawn now and then, the
+            socket never moves
   train     fine-tune from the init checkpoint (its Δp normalisation kept)
   eval      before (init) and after (fine-tuned), same trial seeds, c2f controller, at the
             registered socket pose (start pose and appearance re-drawn per trial)
@@ -34,6 +36,15 @@ StageProgress = Callable[[str, int, int, dict], None]
 class FinetuneConfig:
     sim_minutes: float = 4.0          # of targeted data at 15 Hz
     wiggle_fraction: float = 0.2
+    # Frames of the init policy's own c2f attempts at the registered socket, labelled from
+    # the registered goal (policy.rollout_data): they show the states a policy that errs on
+    # this object drifts into, which sweep and wiggle never reach. Taken out of the sweep's
+    # share, so the total stays sim_minutes.
+    rollout_fraction: float = 0.25
+    # DAgger rounds: each collects its share of the rollout frames with the previous
+    # round's model and trains steps / rounds on all data so far.
+    rollout_rounds: int = 2
+    rollout_max_iters: int = 20       # controller iterations per attempt (short: more attempts)
     # The scripted operator lifts before off-hole gestures and aims evenly out to 9 mm, so
     # the targeted wiggle shows the plug on the top face well off the hole (53 % of frames
     # > 3 mm off against 18 % with the default operator), where the generalist's failures
@@ -54,6 +65,15 @@ class FinetuneConfig:
     eval_random_socket: bool = False  # also evaluate after with the socket moved per trial
     yaw_weight: float = 4.0           # weight of the Δψ loss term, as in the generalist's last stage
 
+    def __post_init__(self):
+        if not (0.0 <= self.wiggle_fraction and 0.0 <= self.rollout_fraction
+                and self.wiggle_fraction + self.rollout_fraction <= 1.0):
+            raise ValueError(f"wiggle_fraction ({self.wiggle_fraction}) and rollout_fraction "
+                             f"({self.rollout_fraction}) must be >= 0 and sum to at most 1")
+        if int(self.rollout_rounds) < 1 or int(self.rollout_max_iters) < 1:
+            raise ValueError(f"rollout_rounds and rollout_max_iters must be >= 1, got "
+                             f"{self.rollout_rounds} and {self.rollout_max_iters}")
+
     def to_dict(self) -> dict:
         return asdict(self)
 
@@ -66,7 +86,8 @@ def finetune(spec: ObjectSpec, init_ckpt: str | Path, out_ckpt: str | Path, work
              cfg: FinetuneConfig | None = None, *, progress: StageProgress | None = None,
              cancel: threading.Event | None = None, image_size: int | None = None) -> dict:
     from policy.checkpoint import atomic_write_bytes, code_version, load_checkpoint, read_meta, source_digest
-    from policy.rollout import PolicyPredictor
+    from policy.rollout import PolicyPredictor, RolloutConfig
+    from policy.rollout_data import collect_rollouts
     from policy.train import TrainConfig, train
     from data.dataset import DeltaPoseDataset
     from studio.cli_policy import run_eval
@@ -100,6 +121,8 @@ def finetune(spec: ObjectSpec, init_ckpt: str | Path, out_ckpt: str | Path, work
     t = time.time()
     n_total = int(round(cfg.sim_minutes * 60 * 15))
     n_wiggle = int(round(cfg.wiggle_fraction * n_total))
+    n_rollout = int(round(cfg.rollout_fraction * n_total))
+    n_sweep = n_total - n_wiggle - n_rollout
     ccfg = CollectConfig(hz=15.0, shuffle_appearance=True, shuffle_every=4,
                          wiggle_rub_power=cfg.wiggle_rub_power, wiggle_lift_to_move=cfg.wiggle_lift_to_move)
     data_dir = work / "data"
@@ -109,7 +132,7 @@ def finetune(spec: ObjectSpec, init_ckpt: str | Path, out_ckpt: str | Path, work
         stale = work / f"data.old-{time.strftime('%Y%m%dT%H%M%S', time.gmtime())}"
         data_dir.rename(stale)
         prog("collect", 0, n_total, {"moved_previous_data": str(stale)})
-    r1 = collect_sweep(wc, data_dir, n_total - n_wiggle, goal, seed=cfg.seed, cfg=ccfg, cancel=cancel,
+    r1 = collect_sweep(wc, data_dir, n_sweep, goal, seed=cfg.seed, cfg=ccfg, cancel=cancel,
                        progress=lambda d, tot, i: prog("collect", d, n_total, {}))
     check()
     r2 = collect_wiggle(wc, data_dir, n_wiggle, goal, seed=cfg.seed + 1, cfg=ccfg, cancel=cancel,
@@ -138,19 +161,46 @@ def finetune(spec: ObjectSpec, init_ckpt: str | Path, out_ckpt: str | Path, work
         times["eval_before_s"] = round(time.time() - t, 2)
         check()
 
-    # train
-    t = time.time()
-    ds = DeltaPoseDataset([data_dir])
-    ds.preload()
-    ds.extra_recipe = {"finetune_of": str(init_ckpt), "object": spec.name, "goal": goal.to_dict()}
-    tcfg = TrainConfig(steps=cfg.steps, batch=cfg.batch, lr=cfg.lr, warmup=min(50, cfg.steps // 10),
-                       device=cfg.device, seed=cfg.seed, ckpt_every=max(50, cfg.steps // 4), threads=cfg.threads,
-                       val_every=cfg.steps, show_progress=False, resume=False,
-                       yaw_weight=cfg.yaw_weight)
-    summary = train(tcfg, None, ds, out_ckpt, init_ckpt=init_ckpt, cancel=cancel,
-                    progress=lambda step, tot, loss, val: prog("train", step, tot, {"loss": round(float(loss), 4)}))
-    times["train_s"] = round(time.time() - t, 2)
-    check()
+    # rollouts + train, in rounds: round r collects its share of the rollout frames with
+    # the policy of round r - 1 (the init policy first), then trains on everything so far.
+    rounds = max(1, int(cfg.rollout_rounds)) if n_rollout > 0 else 1
+    r3 = {"samples": 0, "attempts": 0, "successes": 0}
+    times["train_s"] = 0.0
+    summary: dict = {}
+    policy_r, init_r = pol0, init_ckpt
+    for r in range(rounds):
+        t = time.time()
+        want = (n_rollout * (r + 1)) // rounds - (n_rollout * r) // rounds
+        if want > 0:
+            done0 = r1["samples"] + r2["samples"] + r3["samples"]
+            # Seeds 1000 * (seed + 2 + r) + k: never the evaluation's (1000 * eval_seed + k).
+            rr = collect_rollouts(wc, data_dir, want, goal, PolicyPredictor(policy_r, seed=cfg.seed + 2 + r),
+                                  seed=cfg.seed + 2 + r, cfg=ccfg, cancel=cancel,
+                                  rollout=RolloutConfig(controller="c2f", max_iters=cfg.rollout_max_iters),
+                                  progress=lambda d, tot, i: prog("collect", done0 + d, n_total, i))
+            for k in r3:
+                r3[k] += rr[k]
+            times["collect_s"] = round(times["collect_s"] + time.time() - t, 2)
+            check()
+        t = time.time()
+        ds = DeltaPoseDataset([data_dir])
+        ds.preload()
+        ds.extra_recipe = {"finetune_of": str(init_ckpt), "object": spec.name, "goal": goal.to_dict(),
+                           "round": r + 1, "rounds": rounds}
+        steps = (cfg.steps * (r + 1)) // rounds - (cfg.steps * r) // rounds
+        tcfg = TrainConfig(steps=steps, batch=cfg.batch, lr=cfg.lr, warmup=min(50, steps // 10),
+                           device=cfg.device, seed=cfg.seed + r, ckpt_every=max(50, steps // 4),
+                           threads=cfg.threads, val_every=steps, show_progress=False, resume=False,
+                           yaw_weight=cfg.yaw_weight)
+        done_steps = (cfg.steps * r) // rounds
+        summary = train(tcfg, None, ds, out_ckpt, init_ckpt=init_r, cancel=cancel,
+                        progress=lambda step, tot, loss, val: prog("train", done_steps + step, cfg.steps,
+                                                                   {"loss": round(float(loss), 4), "round": r + 1}))
+        times["train_s"] = round(times["train_s"] + time.time() - t, 2)
+        check()
+        if r + 1 < rounds:
+            policy_r, _ = load_checkpoint(out_ckpt)
+            init_r = out_ckpt
 
     # eval after
     t = time.time()
@@ -162,8 +212,11 @@ def finetune(spec: ObjectSpec, init_ckpt: str | Path, out_ckpt: str | Path, work
     if cfg.eval_random_socket:
         check()
         after_random, _ = evaluate(pol1, "eval_random_socket", fixed=False)
-    result = {"object": spec.name, "goal_error_mm": goal.error_mm, "samples": r1["samples"] + r2["samples"],
-              "sim_minutes": round((r1["samples"] + r2["samples"]) / 15 / 60, 2),
+    n_samples = r1["samples"] + r2["samples"] + r3["samples"]
+    result = {"object": spec.name, "goal_error_mm": goal.error_mm, "samples": n_samples,
+              "samples_by_kind": {"sweep": r1["samples"], "wiggle": r2["samples"], "rollout": r3["samples"]},
+              "rollout_attempts": r3["attempts"], "rollout_successes": r3["successes"],
+              "sim_minutes": round(n_samples / 15 / 60, 2),
               "socket_pose": [round(float(x), 5) for x in socket_pose],
               "before": before, "after": after, "after_random_socket": after_random,
               "stage_wall_s": times, "config": cfg.to_dict(),

@@ -262,7 +262,7 @@ def create_api(app: StudioApp, token: str | None = None) -> FastAPI:
     def post_job(req: JobReq) -> dict:
         """Start a job. params per kind (all optional): sweep {samples, seed, dataset, hz,
         shuffle_every}; train {datasets, steps, batch, lr, init, width, out, seed, threads,
-        load_after}; finetune {init, out, sim_minutes, wiggle_fraction, steps, batch, lr, yaw_weight,
+        load_after}; finetune {init, out, sim_minutes, wiggle_fraction, rollout_fraction, rollout_rounds, steps, batch, lr, yaw_weight,
         eval_trials, eval_seed, skip_before, threads, load_after}; eval {controller,
         trials, seed, objects, checkpoint, threads}."""
         from studio.job_runners import prepare

@@ -251,8 +251,12 @@ def cmd_finetune(a) -> int:
     if not Path(str(init)).exists():
         _die(f"init checkpoint {init} not found")
     work = Path(a.work_dir or (Path(a.out).parent / f"finetune_{spec.name}"))
-    cfg = FinetuneConfig(steps=a.steps, lr=a.lr, eval_trials=a.trials, seed=a.seed, device=a.device,
-                         sim_minutes=a.sim_minutes, skip_before=a.skip_before, yaw_weight=a.yaw_weight)
+    try:
+        cfg = FinetuneConfig(steps=a.steps, lr=a.lr, eval_trials=a.trials, seed=a.seed, device=a.device,
+                             sim_minutes=a.sim_minutes, skip_before=a.skip_before, yaw_weight=a.yaw_weight,
+                             rollout_fraction=a.rollout_fraction, rollout_rounds=a.rollout_rounds)
+    except ValueError as e:
+        _die(f"finetune: {e}")
     last = {"stage": None}
 
     def prog(stage, done, total, info):
@@ -288,6 +292,10 @@ def add_commands(sub, collect_sub) -> None:
     s.add_argument("--lr", type=float, default=FinetuneConfig.lr)
     s.add_argument("--trials", type=int, default=10)
     s.add_argument("--sim-minutes", type=float, default=4.0)
+    s.add_argument("--rollout-fraction", type=float, default=FinetuneConfig.rollout_fraction,
+                   help="share of the data taken from the policy's own attempts (0 = sweep + wiggle only)")
+    s.add_argument("--rollout-rounds", type=int, default=FinetuneConfig.rollout_rounds,
+                   help="DAgger rounds: each collects rollouts with the last round's model, then trains")
     s.add_argument("--yaw-weight", type=float, default=FinetuneConfig.yaw_weight, help="weight of the Δψ loss term")
     s.add_argument("--skip-before", action="store_true")
     s.add_argument("--seed", type=int, default=0)

@@ -116,6 +116,9 @@ def _sweep(app, p: _P):
              "dataset": p.name("dataset", snap["object"], "dataset name"),
              "hz": p.float("hz", 15.0, 1.0, 60.0), "shuffle_every": p.int("shuffle_every", 8, 1, 1000)}
     p.done()
+    if clean["wiggle_fraction"] + clean["rollout_fraction"] > 1.0:
+        raise BadRequest(f"finetune.wiggle_fraction + finetune.rollout_fraction must be at most 1, got "
+                         f"{clean['wiggle_fraction']} + {clean['rollout_fraction']}")
     if snap["goal"] is None:
         raise Conflict("register a goal first (POST /api/goal): the sweep samples poses around it")
     out = app.store.dataset_dir(clean["dataset"], create=True)
@@ -152,13 +155,18 @@ def _finetune(app, p: _P):
     clean = {"init": p.name("init", _default_ckpt(app), "checkpoint name"),
              "out": p.name("out", f"{snap['object']}-ft", "checkpoint name"),
              "sim_minutes": p.float("sim_minutes", 4.0, 0.01, 60.0),
-             "wiggle_fraction": p.float("wiggle_fraction", 0.2, 0.0, 0.9),
+             "wiggle_fraction": p.float("wiggle_fraction", _FT.wiggle_fraction, 0.0, 0.9),
+             "rollout_fraction": p.float("rollout_fraction", _FT.rollout_fraction, 0.0, 0.9),
+             "rollout_rounds": p.int("rollout_rounds", _FT.rollout_rounds, 1, 10),
              "steps": p.int("steps", _FT.steps, 1, 200_000), "batch": p.int("batch", _FT.batch, 1, 1024),
              "lr": p.float("lr", _FT.lr, 1e-7, 1.0), "yaw_weight": p.float("yaw_weight", _FT.yaw_weight, 0.0, 100.0),
              "eval_trials": p.int("eval_trials", 10, 1, 200),
              "eval_seed": p.int("eval_seed", 100, 0, 2**31 - 1), "skip_before": p.bool("skip_before", False),
              "threads": _threads(p), "load_after": p.bool("load_after", True)}
     p.done()
+    if clean["wiggle_fraction"] + clean["rollout_fraction"] > 1.0:
+        raise BadRequest(f"finetune.wiggle_fraction + finetune.rollout_fraction must be at most 1, got "
+                         f"{clean['wiggle_fraction']} + {clean['rollout_fraction']}")
     if snap["goal"] is None:
         raise Conflict("register a goal first (POST /api/goal)")
     init = str(app.store.checkpoint_path(clean["init"]))

@@ -95,7 +95,9 @@ def finetune(payload: dict, progress, cancel) -> dict:
     _threads(p["threads"])
     # seed = the studio scene's seed: finetune() rebuilds and re-registers that same scene.
     kw = {"threads": p["threads"]} if "threads" in FinetuneConfig.__dataclass_fields__ else {}
-    cfg = FinetuneConfig(sim_minutes=p["sim_minutes"], wiggle_fraction=p["wiggle_fraction"], steps=p["steps"],
+    cfg = FinetuneConfig(sim_minutes=p["sim_minutes"], wiggle_fraction=p["wiggle_fraction"],
+                         rollout_fraction=p.get("rollout_fraction", FinetuneConfig.rollout_fraction),
+                         rollout_rounds=p.get("rollout_rounds", FinetuneConfig.rollout_rounds), steps=p["steps"],
                          batch=p["batch"], lr=p["lr"], eval_trials=p["eval_trials"], eval_seed=p["eval_seed"],
                          seed=payload["scene_seed"], skip_before=p["skip_before"],
                          yaw_weight=p.get("yaw_weight", FinetuneConfig.yaw_weight), **kw)

@@ -238,3 +238,41 @@ def test_sigkill_mid_collection_loses_at_most_1s(tmp_path):
     assert kept >= reported - 15, (kept, reported)   # 15 samples = 1 s at 15 Hz
     st = dataset_stats(tmp_path)
     assert st["integrity_ok"], st["problems"]
+
+
+def test_rollout_episodes_record_the_policys_attempts_labelled_from_the_registered_goal(scene, tmp_path):
+    from policy.rollout_data import collect_rollouts
+
+    wc, goal = scene
+    socket_before = wc.socket_pose.copy()
+    # Stand-in policy: the Δp to the registered goal from the measured pose, 2 mm off in x
+    # (a systematic error the c2f wiggle must overcome).
+    calls = []
+
+    def predictor(img_a, img_b):
+        calls.append(img_a.shape)
+        d = ominus(goal.p_goal, wc.tcp_pose(), wc.symmetry)
+        d[0] += 0.002
+        return d[None]
+
+    log, restore = _record_captures(wc)
+    try:
+        res = collect_rollouts(wc, tmp_path, 120, goal, predictor, seed=7)
+    finally:
+        restore()
+    assert res["kind"] == "rollout" and res["samples"] == 120
+    assert res["attempts"] >= 2 and res["successes"] >= 1, res
+    assert np.allclose(wc.socket_pose, socket_before), "rollouts never move the socket"
+    readers = _read_all(tmp_path)
+    assert {r.meta.kind for r in readers} == {"rollout"}
+    tcp = np.concatenate([r.T_world_tcp for r in readers])
+    dp = np.concatenate([r.delta_p() for r in readers])
+    t = np.concatenate([r.t_sim for r in readers])
+    assert len(tcp) == 120 and len(calls) > 0
+    by_t = {round(tt, 9): p for tt, p, _ in log}
+    for i in range(len(t)):
+        assert np.allclose(dp[i], ominus(goal.p_goal, by_t[round(float(t[i]), 9)], wc.symmetry), atol=1e-9)
+    off = tcp - np.asarray(goal.p_goal)
+    # From the SPEC §7 start region (6-10 cm above) down into the hole.
+    assert off[:, 2].max() > 0.05 and off[:, 2].min() < 0.005
+    assert dataset_stats(tmp_path)["integrity_ok"]

@@ -1,0 +1,87 @@
+"""On-policy "rollout" episodes (SPEC §4's third episode kind) for fine-tuning.
+
+The policy runs the c2f controller at the registered socket from random start poses, and
+frames are captured at cfg.hz while the arm moves. Each frame is labelled like every other
+sample: Δp = registered goal ⊖ measured TCP pose. No ground truth is used, so a real cell
+could collect these too (the robot knows its pose, the goal is registered).
+
+Why: sweep and wiggle data cover free space and the hole's neighbourhood (±1 cm), but a
+policy that errs on a new object drifts into states neither covers (a wide plug resting
+on the top face 1-3 cm off the hole, say) and stays lost there. Frames from its own
+attempts show it exactly those states with their labels (DAgger, Ross et al. 2011, with
+the controller as the expert-free executor and the registered goal as the label).
+"""
+from __future__ import annotations
+
+import threading
+from dataclasses import replace
+from pathlib import Path
+from typing import Callable
+
+from data.collect import CollectConfig, Collector
+from data.goal import GoalRecord
+from policy.rollout import InsertionRollout, Predictor, RolloutConfig
+from sim.workcell import Workcell
+
+Progress = Callable[[int, int, dict], None]
+
+
+class _RecordingRollout(InsertionRollout):
+    """An insertion attempt whose every control tick may capture a frame."""
+
+    def __init__(self, *args, collector: Collector, limit: int, **kw):
+        self.col, self.limit = collector, limit
+        super().__init__(*args, **kw)
+        collector.resync()   # the start pose was a teleport: take a frame at once
+
+    def _track(self, info) -> bool:
+        super()._track(info)
+        if self.col.capture_due():
+            self.col.capture(info.contact)
+        if self.col.samples >= self.limit:
+            self.done = True
+            return True
+        return False
+
+
+def collect_rollouts(wc: Workcell, out_dir: str | Path, n_samples: int, goal: GoalRecord,
+                     predictor: Predictor, *, seed: int = 0, cfg: CollectConfig | None = None,
+                     rollout: RolloutConfig | None = None, progress: Progress | None = None,
+                     cancel: threading.Event | None = None) -> dict:
+    """Run c2f attempts with `predictor` at the workcell's current socket until n_samples
+    frames are written to `out_dir` (kind "rollout").
+
+    Each attempt redraws the start pose (SPEC §7's start region), distractors and
+    appearance, never the socket; attempt k uses seed `seed * 1000 + k`, so pick a seed
+    the evaluation does not use. Returns {"kind", "samples", "attempts", "successes",
+    "files", "cancelled", "sim_time_s"}.
+    """
+    cfg = cfg or CollectConfig()
+    rcfg = rollout or RolloutConfig(controller="c2f")
+    if rcfg.controller != "c2f":
+        raise ValueError(f"rollout data needs the c2f controller, got {rcfg.controller!r}")
+    rcfg = replace(rcfg, fixed_socket=True)
+    col = Collector(wc, out_dir, "rollout", goal, seed=seed, cfg=cfg)
+    attempts = successes = 0
+    t_sim = 0.0
+    try:
+        while col.samples < n_samples:
+            if cancel is not None and cancel.is_set():
+                break
+            ro = _RecordingRollout(wc, predictor, rcfg, seed=seed * 1000 + attempts,
+                                   collector=col, limit=n_samples)
+            t0 = float(wc.data.time)
+            while not ro.done:
+                if cancel is not None and cancel.is_set():
+                    break
+                ro.iterate()
+            attempts += 1
+            successes += bool(ro.success)
+            t_sim += float(wc.data.time) - t0
+            if progress is not None:
+                progress(col.samples, n_samples, {"attempts": attempts, "successes": successes})
+    finally:
+        col.close()
+    return {"kind": "rollout", "samples": col.samples, "attempts": attempts, "successes": successes,
+            "files": col.files, "cancelled": bool(cancel is not None and cancel.is_set()),
+            "sim_time_s": round(t_sim, 2)}
