@@ -85,3 +85,93 @@ def collect_rollouts(wc: Workcell, out_dir: str | Path, n_samples: int, goal: Go
     return {"kind": "rollout", "samples": col.samples, "attempts": attempts, "successes": successes,
             "files": col.files, "cancelled": bool(cancel is not None and cancel.is_set()),
             "sim_time_s": round(t_sim, 2)}
+
+
+def build_rollout_dataset(checkpoint: str | Path, objects: list[str], out_dir: str | Path, *,
+                          scenes_per_object: int = 2, samples_per_scene: int = 300, seed: int = 0,
+                          max_iters: int = 20, progress: Progress | None = None,
+                          cancel: threading.Event | None = None, log=None) -> dict:
+    """Rollout episodes of `checkpoint` on every object, a few randomised scenes each, for
+    training a generalist on its own mistakes (resumable like data.recipes.build).
+
+    Each (object, scene) unit gets a random socket pose, a scripted goal registration (the
+    label source, as for sweep and wiggle) and `samples_per_scene` frames of c2f attempts
+    at max_iters iterations each. A unit is marked done by an atomic DONE.json; a rerun
+    skips done units and redoes unfinished ones. Writes RECIPE.json with the checkpoint's
+    weights digest. Returns {"units", "samples_target", "done_samples", "failures", "wall_s"}.
+    """
+    import json
+    import os
+    import shutil
+    import sys
+    import time
+
+    import numpy as np
+
+    from data.goal import register_auto
+    from data.recipes import expand_objects
+    from policy.checkpoint import load_checkpoint, read_meta
+    from policy.rollout import PolicyPredictor
+    from sim.scene import WorkcellConfig
+
+    if scenes_per_object < 1 or samples_per_scene < 1 or max_iters < 1:
+        raise ValueError("scenes_per_object, samples_per_scene and max_iters must be >= 1")
+    out = Path(out_dir)
+    if out.exists() and not out.is_dir():
+        raise NotADirectoryError(f"dataset path {out} exists and is not a directory")
+    specs = expand_objects(objects)
+    pol, _ = load_checkpoint(checkpoint)
+    out.mkdir(parents=True, exist_ok=True)
+    log = log or (lambda msg: print(msg, file=sys.stderr, flush=True))
+    recipe = {"kind": "rollout", "checkpoint": str(checkpoint),
+              "checkpoint_sha256": read_meta(checkpoint)["weights_sha256"], "objects": list(objects),
+              "scenes_per_object": scenes_per_object, "samples_per_scene": samples_per_scene,
+              "seed": seed, "max_iters": max_iters, "camera": pol.cfg.camera()}
+    tmp = out / "RECIPE.json.tmp"
+    tmp.write_text(json.dumps(recipe, indent=1))
+    os.replace(tmp, out / "RECIPE.json")
+    cfg = CollectConfig(hz=15.0)
+    rcfg = RolloutConfig(controller="c2f", max_iters=max_iters)
+    units = [(s, k) for s in specs for k in range(scenes_per_object)]
+    total = len(units) * samples_per_scene
+    done_samples, failures, t0 = 0, [], time.time()
+    for i, (spec, k) in enumerate(units):
+        if cancel is not None and cancel.is_set():
+            break
+        unit = out / spec.name / f"scene{k:02d}"
+        marker = unit / "DONE.json"
+        if marker.exists():
+            done_samples += samples_per_scene
+            continue
+        if unit.exists():        # unfinished by a crash: redo it whole
+            shutil.rmtree(unit)
+        unit.mkdir(parents=True)
+        s = seed * 100003 + i
+        wc = Workcell(spec, WorkcellConfig(**pol.cfg.camera()), seed=s)
+        rng = np.random.default_rng(s)
+        wc.randomize(rng)
+        try:
+            goal = register_auto(wc, rng)
+        except RuntimeError as e:
+            failures.append(f"{spec.name} scene {k}: {e}")
+            log(f"rollouts: skipping {spec.name} scene {k}: {e}")
+            shutil.rmtree(unit)
+            continue
+        goal.save(unit / "goal.json")
+        base = done_samples
+        res = collect_rollouts(wc, unit, samples_per_scene, goal, PolicyPredictor(pol, seed=s), seed=s,
+                               cfg=cfg, rollout=rcfg, cancel=cancel,
+                               progress=lambda d, tot, info, _b=base: progress and progress(
+                                   _b + d, total, {"object": spec.name, **info}))
+        wc.close()
+        if res["cancelled"]:
+            break
+        tmp = marker.with_name("DONE.json.tmp")
+        tmp.write_text(json.dumps({"rollout": res["samples"], "attempts": res["attempts"],
+                                   "successes": res["successes"], "goal_error_mm": goal.error_mm, "seed": s}))
+        os.replace(tmp, marker)
+        done_samples += samples_per_scene
+        log(f"rollouts: {spec.name} scene {k} done: {res['successes']}/{res['attempts']} attempts inserted "
+            f"({done_samples}/{total} samples, {done_samples / max(time.time() - t0, 1e-9):.0f}/s)")
+    return {"units": len(units), "samples_target": total, "done_samples": done_samples,
+            "failures": failures, "wall_s": round(time.time() - t0, 1)}

@@ -58,6 +58,31 @@ def cmd_collect_dataset(a) -> int:
     return 0 if not res["failures"] else 1
 
 
+def cmd_collect_rollouts(a) -> int:
+    from policy.rollout_data import build_rollout_dataset
+    from studio.cli import _die
+
+    ckpt = Path(a.checkpoint) if a.checkpoint else DEFAULT_CHECKPOINT
+    if not ckpt.exists():
+        _die(f"checkpoint {ckpt} not found")
+    bar, cb = _progress_bar(1, "rollouts")
+
+    def prog(done, tot, info):
+        bar.total = tot
+        cb(done, tot, info)
+
+    try:
+        res = build_rollout_dataset(ckpt, a.objects.split(","), a.out, scenes_per_object=a.scenes,
+                                    samples_per_scene=a.samples, seed=a.seed, max_iters=a.max_iters,
+                                    progress=prog)
+    except (ValueError, NotADirectoryError) as e:
+        _die(str(e))
+    finally:
+        bar.close()
+    print(json.dumps(res))
+    return 0 if not res["failures"] else 1
+
+
 # -------------------------------------------------------------------------- train
 def _dataset(dirs, kinds=None, fraction=1.0, seed=0):
     import numpy as np
@@ -302,6 +327,17 @@ def add_commands(sub, collect_sub) -> None:
     s.add_argument("--device", default="auto", choices=["auto", "cpu", "cuda"])
     s.add_argument("--json", default=None)
     s.set_defaults(fn=cmd_finetune)
+
+    s = collect_sub.add_parser("rollouts", help="the policy's own c2f attempts, labelled from the registered goal "
+                                                "(resumable)")
+    s.add_argument("--checkpoint", default=None, help=f"default: {DEFAULT_CHECKPOINT.relative_to(ROOT)}")
+    s.add_argument("--objects", default="train", help="names/paths, or 'train' / 'heldout'")
+    s.add_argument("--scenes", type=int, default=2, help="randomised scenes (socket poses) per object")
+    s.add_argument("--samples", type=int, default=300, help="frames per scene (15 Hz of simulated time)")
+    s.add_argument("--max-iters", type=int, default=20, help="controller iterations per attempt")
+    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--out", required=True)
+    s.set_defaults(fn=cmd_collect_rollouts)
 
     s = collect_sub.add_parser("dataset", help="a whole dataset from a recipe (resumable)")
     s.add_argument("--objects", default="train", help="names/paths, or 'train' / 'heldout'")

@@ -177,3 +177,38 @@ def test_finetune_table_reuses_only_a_matching_finished_object(tmp_path):
     (tmp_path / "finetune.json").write_text('{"truncated')
     assert _finished_finetune(tmp_path, "abc", cfg) is None
     assert _finished_finetune(tmp_path / "missing", "abc", cfg) is None
+
+
+def test_collect_rollouts_cli_writes_resumable_rollout_units(tiny_ckpt, tmp_path):
+    """`studio collect rollouts`: one unit per (object, scene) marked done atomically; a rerun
+    skips it; the frames are "rollout" episodes labelled from that unit's registered goal."""
+    from data.episode import EpisodeReader
+    from data.goal import GoalRecord
+    from sim.pose import ominus
+
+    out = tmp_path / "ro"
+    cmd = [sys.executable, "-m", "studio.cli", "collect", "rollouts", "--checkpoint", str(tiny_ckpt),
+           "--objects", "rectangle", "--scenes", "1", "--samples", "25", "--max-iters", "4", "--out", str(out)]
+    p = subprocess.run(cmd, capture_output=True, text=True, env=ENV, timeout=600)
+    assert p.returncode == 0, p.stderr
+    res = json.loads(p.stdout.strip().splitlines()[-1])
+    assert res["done_samples"] == 25 and res["failures"] == []
+    unit = out / "rectangle" / "scene00"
+    done = json.loads((unit / "DONE.json").read_text())
+    assert done["rollout"] == 25 and done["attempts"] >= 1
+    recipe = json.loads((out / "RECIPE.json").read_text())
+    assert recipe["kind"] == "rollout" and len(recipe["checkpoint_sha256"]) == 64
+    goal = GoalRecord.load(unit / "goal.json")
+    readers = [EpisodeReader(f) for f in sorted(unit.glob("*.mcap"))]
+    assert {r.meta.kind for r in readers} == {"rollout"}
+    tcp = np.concatenate([r.T_world_tcp for r in readers])
+    dp = np.concatenate([r.delta_p() for r in readers])
+    assert len(tcp) == 25
+    assert np.allclose(dp, ominus(goal.p_goal, tcp, 2), atol=1e-6)
+    mtime = (unit / "DONE.json").stat().st_mtime_ns
+    p = subprocess.run(cmd, capture_output=True, text=True, env=ENV, timeout=600)
+    assert p.returncode == 0, p.stderr
+    assert (unit / "DONE.json").stat().st_mtime_ns == mtime, "a done unit is not redone"
+    p = subprocess.run([*cmd[:-2], "--samples", "0", "--out", str(tmp_path / "bad")], capture_output=True,
+                       text=True, env=ENV, timeout=120)
+    assert p.returncode != 0 and "samples_per_scene" in p.stderr and not (tmp_path / "bad").exists()
