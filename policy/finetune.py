@@ -4,11 +4,13 @@ and evaluate before and after on the same seeds. Every stage reports its wall ti
 
 Stages (each reported through `progress(stage, done, total, info)` and cancellable):
   register  scripted guided insertion in one randomised scene (the "single manual reset")
-  collect   sweep (55 %) + scripted wiggle (20 %) around that goal + the init policy's own
-            c2f attempts (25 %, "rollout" episodes labelled from the registered goal), all
-            at 15 Hz; distractors, lights and table colour are re-drawn now and then, the
-            socket never moves
-  train     fine-tune from the init checkpoint (its Δp normalisation kept)
+  collect   sweep (55 %) + scripted wiggle (20 %) around that goal at 15 Hz; distractors,
+            lights and table colour are re-drawn now and then, the socket never moves
+  rollouts  the policy's own c2f attempts at that socket (25 %, "rollout" episodes
+            labelled from the registered goal), in rollout_rounds rounds, each before a
+            train round (info carries "round"/"rounds")
+  train     fine-tune from the init checkpoint (its Δp normalisation kept); the step count
+            runs over all rounds
   eval      before (init) and after (fine-tuned), same trial seeds, c2f controller, at the
             registered socket pose (start pose and appearance re-drawn per trial)
 """
@@ -172,12 +174,13 @@ def finetune(spec: ObjectSpec, init_ckpt: str | Path, out_ckpt: str | Path, work
         t = time.time()
         want = (n_rollout * (r + 1)) // rounds - (n_rollout * r) // rounds
         if want > 0:
-            done0 = r1["samples"] + r2["samples"] + r3["samples"]
+            done0 = r3["samples"]
             # Seeds 1000 * (seed + 2 + r) + k: never the evaluation's (1000 * eval_seed + k).
             rr = collect_rollouts(wc, data_dir, want, goal, PolicyPredictor(policy_r, seed=cfg.seed + 2 + r),
                                   seed=cfg.seed + 2 + r, cfg=ccfg, cancel=cancel,
                                   rollout=RolloutConfig(controller="c2f", max_iters=cfg.rollout_max_iters),
-                                  progress=lambda d, tot, i: prog("collect", done0 + d, n_total, i))
+                                  progress=lambda d, tot, i: prog("rollouts", done0 + d, n_rollout,
+                                                                  {**i, "round": r + 1, "rounds": rounds}))
             for k in r3:
                 r3[k] += rr[k]
             times["collect_s"] = round(times["collect_s"] + time.time() - t, 2)
@@ -195,7 +198,8 @@ def finetune(spec: ObjectSpec, init_ckpt: str | Path, out_ckpt: str | Path, work
         done_steps = (cfg.steps * r) // rounds
         summary = train(tcfg, None, ds, out_ckpt, init_ckpt=init_r, cancel=cancel,
                         progress=lambda step, tot, loss, val: prog("train", done_steps + step, cfg.steps,
-                                                                   {"loss": round(float(loss), 4), "round": r + 1}))
+                                                                   {"loss": round(float(loss), 4), "round": r + 1,
+                                                                    "rounds": rounds}))
         times["train_s"] = round(times["train_s"] + time.time() - t, 2)
         check()
         if r + 1 < rounds:

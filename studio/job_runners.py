@@ -116,9 +116,6 @@ def _sweep(app, p: _P):
              "dataset": p.name("dataset", snap["object"], "dataset name"),
              "hz": p.float("hz", 15.0, 1.0, 60.0), "shuffle_every": p.int("shuffle_every", 8, 1, 1000)}
     p.done()
-    if clean["wiggle_fraction"] + clean["rollout_fraction"] > 1.0:
-        raise BadRequest(f"finetune.wiggle_fraction + finetune.rollout_fraction must be at most 1, got "
-                         f"{clean['wiggle_fraction']} + {clean['rollout_fraction']}")
     if snap["goal"] is None:
         raise Conflict("register a goal first (POST /api/goal): the sweep samples poses around it")
     out = app.store.dataset_dir(clean["dataset"], create=True)

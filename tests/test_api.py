@@ -262,6 +262,8 @@ def test_train_eval_finetune_jobs(api):
     r = api.post("/api/jobs", json={"kind": "eval", "params": {"controller": "oracle", "trials": 1}}).json()
     j = wait_job(api, r["id"], 120)
     assert j["state"] == "succeeded" and j["result"]["trials"] == 1, j
+    bad(api.post("/api/jobs", json={"kind": "finetune", "params": {"wiggle_fraction": 0.5, "rollout_fraction": 0.6}}),
+        400)
     r = api.post("/api/jobs", json={"kind": "finetune", "params": {
         "init": "tiny", "out": "ft", "sim_minutes": 0.05, "steps": 2, "batch": 4, "eval_trials": 1,
         "yaw_weight": 2.0, "load_after": False}}).json()
@@ -270,6 +272,7 @@ def test_train_eval_finetune_jobs(api):
     res = j["result"]
     assert res["before"]["trials"] == 1 and res["after"]["trials"] == 1
     assert res["config"]["yaw_weight"] == 2.0 and res["config"]["steps"] == 2
+    assert res["config"]["rollout_rounds"] == 2 and res["samples_by_kind"]["rollout"] > 0
     assert set(res["stage_wall_s"]) >= {"register_s", "collect_s", "train_s", "eval_after_s"}
     assert "ft" in {c["name"] for c in api.get("/api/checkpoints").json()}
 

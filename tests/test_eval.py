@@ -212,3 +212,16 @@ def test_collect_rollouts_cli_writes_resumable_rollout_units(tiny_ckpt, tmp_path
     p = subprocess.run([*cmd[:-2], "--samples", "0", "--out", str(tmp_path / "bad")], capture_output=True,
                        text=True, env=ENV, timeout=120)
     assert p.returncode != 0 and "samples_per_scene" in p.stderr and not (tmp_path / "bad").exists()
+
+
+def test_finetune_config_refuses_fractions_over_one_and_zero_rounds():
+    from policy.finetune import FinetuneConfig
+
+    with pytest.raises(ValueError, match="rollout_fraction"):
+        FinetuneConfig(wiggle_fraction=0.2, rollout_fraction=0.9)
+    with pytest.raises(ValueError, match="rollout_rounds"):
+        FinetuneConfig(rollout_rounds=0)
+    p = subprocess.run([sys.executable, "-m", "studio.cli", "finetune", "--object", "rectangle", "--out",
+                        "/nonexistent/x.safetensors", "--rollout-fraction", "0.9"],
+                       capture_output=True, text=True, env=ENV, timeout=120)
+    assert p.returncode == 2 and "rollout_fraction" in p.stderr

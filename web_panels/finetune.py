@@ -1,5 +1,5 @@
 """Fine-tune panel: one click runs register → collect (sweep + wiggle) → eval before →
-train → eval after on this object (`policy.finetune`), with stage progress and the
+(rollouts → train) per DAgger round → eval after on this object (`policy.finetune`), with stage progress and the
 before/after table; the fine-tuned checkpoint is loaded for the Run panel afterwards."""
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ from policy.finetune import FinetuneConfig
 from web_panels.base import Panel
 from web_panels.sweep import JobTracker
 
-STAGES = ("register", "collect", "eval_before", "train", "eval_after")
+STAGES = ("register", "collect", "eval_before", "rollouts", "train", "eval_after")
 
 
 class FinetunePanel(Panel):
@@ -59,6 +59,9 @@ class FinetunePanel(Panel):
                 mark = "✓"
             elif i == idx:
                 mark = f"▶ {pr['done']}/{pr['total']}" if j["state"] == "running" else j["state"]
+                info = pr.get("info") or {}
+                if info.get("rounds", 1) > 1:
+                    mark += f" (round {info['round']}/{info['rounds']})"
             else:
                 mark = ""
             rows.append(f"| {s} | {mark} |")
