@@ -98,7 +98,8 @@ def build_rollout_dataset(checkpoint: str | Path, objects: list[str], out_dir: s
     label source, as for sweep and wiggle) and `samples_per_scene` frames of c2f attempts
     at max_iters iterations each. A unit is marked done by an atomic DONE.json; a rerun
     skips done units and redoes unfinished ones. Writes RECIPE.json with the checkpoint's
-    weights digest. Returns {"units", "samples_target", "done_samples", "failures", "wall_s"}.
+    weights digest; resuming a folder made with another checkpoint or recipe is refused
+    (ValueError naming what differs). Returns {"units", "samples_target", "done_samples", "failures", "wall_s"}.
     """
     import json
     import os
@@ -127,6 +128,13 @@ def build_rollout_dataset(checkpoint: str | Path, objects: list[str], out_dir: s
               "checkpoint_sha256": read_meta(checkpoint)["weights_sha256"], "objects": list(objects),
               "scenes_per_object": scenes_per_object, "samples_per_scene": samples_per_scene,
               "seed": seed, "max_iters": max_iters, "camera": pol.cfg.camera()}
+    if (out / "RECIPE.json").exists():
+        # Done units would be mixed with new ones of another recipe: refuse, name the keys.
+        old = json.loads((out / "RECIPE.json").read_text())
+        diff = sorted(k for k in recipe if k != "checkpoint" and old.get(k) != recipe[k])
+        if diff:
+            raise ValueError(f"{out} holds rollouts of another recipe (differs in {diff}); "
+                             f"use a new --out or delete it")
     tmp = out / "RECIPE.json.tmp"
     tmp.write_text(json.dumps(recipe, indent=1))
     os.replace(tmp, out / "RECIPE.json")

@@ -209,6 +209,9 @@ def test_collect_rollouts_cli_writes_resumable_rollout_units(tiny_ckpt, tmp_path
     p = subprocess.run(cmd, capture_output=True, text=True, env=ENV, timeout=600)
     assert p.returncode == 0, p.stderr
     assert (unit / "DONE.json").stat().st_mtime_ns == mtime, "a done unit is not redone"
+    p = subprocess.run([*cmd[:-2], "--out", str(out), "--max-iters", "5"], capture_output=True, text=True,
+                       env=ENV, timeout=600)
+    assert p.returncode != 0 and "max_iters" in p.stderr, "resuming with another recipe is refused"
     p = subprocess.run([*cmd[:-2], "--samples", "0", "--out", str(tmp_path / "bad")], capture_output=True,
                        text=True, env=ENV, timeout=120)
     assert p.returncode != 0 and "samples_per_scene" in p.stderr and not (tmp_path / "bad").exists()
