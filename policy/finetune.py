@@ -34,6 +34,16 @@ from sim.workcell import Workcell
 StageProgress = Callable[[str, int, int, dict], None]
 
 
+ROLLOUT_SEED_BASE = 1_000_000   # rollout attempts' seeds lie above every evaluation seed
+MAX_ROUNDS = 100
+
+
+def rollout_seed(seed: int, round_index: int) -> int:
+    """The collect_rollouts seed of DAgger round `round_index` of a fine-tune seeded `seed`
+    (>= ROLLOUT_SEED_BASE, distinct per (seed, round))."""
+    return ROLLOUT_SEED_BASE + int(seed) * MAX_ROUNDS + int(round_index)
+
+
 @dataclass
 class FinetuneConfig:
     sim_minutes: float = 4.0          # of targeted data at 15 Hz
@@ -72,9 +82,15 @@ class FinetuneConfig:
                 and self.wiggle_fraction + self.rollout_fraction <= 1.0):
             raise ValueError(f"wiggle_fraction ({self.wiggle_fraction}) and rollout_fraction "
                              f"({self.rollout_fraction}) must be >= 0 and sum to at most 1")
-        if int(self.rollout_rounds) < 1 or int(self.rollout_max_iters) < 1:
-            raise ValueError(f"rollout_rounds and rollout_max_iters must be >= 1, got "
+        if not 1 <= int(self.rollout_rounds) <= MAX_ROUNDS or int(self.rollout_max_iters) < 1:
+            raise ValueError(f"rollout_rounds must be within 1..{MAX_ROUNDS} and rollout_max_iters >= 1, got "
                              f"{self.rollout_rounds} and {self.rollout_max_iters}")
+        if self.rollout_fraction > 0 and int(self.steps) < int(self.rollout_rounds):
+            raise ValueError(f"steps ({self.steps}) must be at least rollout_rounds ({self.rollout_rounds}): "
+                             f"every round trains")
+        if not 0 <= int(self.eval_seed) < ROLLOUT_SEED_BASE or int(self.seed) < 0:
+            raise ValueError(f"eval_seed must be within 0..{ROLLOUT_SEED_BASE - 1} (above it lie the rollout "
+                             f"attempts' seeds) and seed >= 0, got {self.eval_seed} and {self.seed}")
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -134,11 +150,12 @@ def finetune(spec: ObjectSpec, init_ckpt: str | Path, out_ckpt: str | Path, work
         stale = work / f"data.old-{time.strftime('%Y%m%dT%H%M%S', time.gmtime())}"
         data_dir.rename(stale)
         prog("collect", 0, n_total, {"moved_previous_data": str(stale)})
+    n_collect = n_sweep + n_wiggle
     r1 = collect_sweep(wc, data_dir, n_sweep, goal, seed=cfg.seed, cfg=ccfg, cancel=cancel,
-                       progress=lambda d, tot, i: prog("collect", d, n_total, {}))
+                       progress=lambda d, tot, i: prog("collect", d, n_collect, {}))
     check()
     r2 = collect_wiggle(wc, data_dir, n_wiggle, goal, seed=cfg.seed + 1, cfg=ccfg, cancel=cancel,
-                        progress=lambda d, tot, i: prog("collect", r1["samples"] + d, n_total, {}))
+                        progress=lambda d, tot, i: prog("collect", r1["samples"] + d, n_collect, {}))
     check()
     times["collect_s"] = round(time.time() - t, 2)
 
@@ -169,15 +186,20 @@ def finetune(spec: ObjectSpec, init_ckpt: str | Path, out_ckpt: str | Path, work
     r3 = {"samples": 0, "attempts": 0, "successes": 0}
     times["train_s"] = 0.0
     summary: dict = {}
+    round_summaries: list[dict] = []
     policy_r, init_r = pol0, init_ckpt
     for r in range(rounds):
         t = time.time()
         want = (n_rollout * (r + 1)) // rounds - (n_rollout * r) // rounds
         if want > 0:
             done0 = r3["samples"]
-            # Seeds 1000 * (seed + 2 + r) + k: never the evaluation's (1000 * eval_seed + k).
-            rr = collect_rollouts(wc, data_dir, want, goal, PolicyPredictor(policy_r, seed=cfg.seed + 2 + r),
-                                  seed=cfg.seed + 2 + r, cfg=ccfg, cancel=cancel,
+            prog("rollouts", done0, n_rollout, {"round": r + 1, "rounds": rounds})
+            # Attempt k of round r has trial seed 1000 * rs + k with rs >= ROLLOUT_SEED_BASE,
+            # above every evaluation seed (1000 * eval_seed + t, eval_seed < the base, checked
+            # in FinetuneConfig): no start pose and scene draw is trained on and then scored.
+            rs = rollout_seed(cfg.seed, r)
+            rr = collect_rollouts(wc, data_dir, want, goal, PolicyPredictor(policy_r, seed=rs),
+                                  seed=rs, cfg=ccfg, cancel=cancel,
                                   rollout=RolloutConfig(controller="c2f", max_iters=cfg.rollout_max_iters),
                                   progress=lambda d, tot, i: prog("rollouts", done0 + d, n_rollout,
                                                                   {**i, "round": r + 1, "rounds": rounds}))
@@ -192,7 +214,7 @@ def finetune(spec: ObjectSpec, init_ckpt: str | Path, out_ckpt: str | Path, work
                            "round": r + 1, "rounds": rounds}
         steps = (cfg.steps * (r + 1)) // rounds - (cfg.steps * r) // rounds
         tcfg = TrainConfig(steps=steps, batch=cfg.batch, lr=cfg.lr, warmup=min(50, steps // 10),
-                           device=cfg.device, seed=cfg.seed + r, ckpt_every=max(50, steps // 4),
+                           device=cfg.device, seed=cfg.seed, ckpt_every=max(50, steps // 4),
                            threads=cfg.threads, val_every=steps, show_progress=False, resume=False,
                            yaw_weight=cfg.yaw_weight)
         done_steps = (cfg.steps * r) // rounds
@@ -201,6 +223,7 @@ def finetune(spec: ObjectSpec, init_ckpt: str | Path, out_ckpt: str | Path, work
                                                                    {"loss": round(float(loss), 4), "round": r + 1,
                                                                     "rounds": rounds}))
         times["train_s"] = round(times["train_s"] + time.time() - t, 2)
+        round_summaries.append({k: v for k, v in summary.items() if k != "val_history"})
         check()
         if r + 1 < rounds:
             policy_r, _ = load_checkpoint(out_ckpt)
@@ -227,6 +250,12 @@ def finetune(spec: ObjectSpec, init_ckpt: str | Path, out_ckpt: str | Path, work
               "init_ckpt": str(init_ckpt), "init_sha256": read_meta(init_ckpt)["weights_sha256"],
               "out_ckpt": str(out_ckpt), "workcell": wc.cfg.to_dict(), "code_version": code_version(),
               "source_sha256": source_digest(),
-              "train": {k: v for k, v in summary.items() if k != "val_history"}}
+              "train": {**{k: v for k, v in summary.items() if k != "val_history"},
+                        "steps_all_rounds": sum(x["steps_run"] for x in round_summaries),
+                        "wall_s_all_rounds": round(sum(x["wall_s"] for x in round_summaries), 2),
+                        # Each round splits its (grown) dataset afresh, so the last round's
+                        # held-out blocks can hold frames an earlier round trained on.
+                        "val_is_last_round": rounds > 1,
+                        "rounds": round_summaries}}
     atomic_write_bytes(work / "finetune.json", json.dumps(result, indent=1, default=str).encode())
     return result

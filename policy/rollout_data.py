@@ -117,10 +117,16 @@ def build_rollout_dataset(checkpoint: str | Path, objects: list[str], out_dir: s
 
     if scenes_per_object < 1 or samples_per_scene < 1 or max_iters < 1:
         raise ValueError("scenes_per_object, samples_per_scene and max_iters must be >= 1")
+    if seed < 0:
+        raise ValueError(f"seed must be >= 0, got {seed}")
     out = Path(out_dir)
     if out.exists() and not out.is_dir():
         raise NotADirectoryError(f"dataset path {out} exists and is not a directory")
     specs = expand_objects(objects)
+    names = [sp.name for sp in specs]
+    dup = sorted({n for n in names if names.count(n) > 1})
+    if dup:
+        raise ValueError(f"objects named more than once: {dup}")
     pol, _ = load_checkpoint(checkpoint)
     out.mkdir(parents=True, exist_ok=True)
     log = log or (lambda msg: print(msg, file=sys.stderr, flush=True))
@@ -156,22 +162,24 @@ def build_rollout_dataset(checkpoint: str | Path, objects: list[str], out_dir: s
         unit.mkdir(parents=True)
         s = seed * 100003 + i
         wc = Workcell(spec, WorkcellConfig(**pol.cfg.camera()), seed=s)
-        rng = np.random.default_rng(s)
-        wc.randomize(rng)
         try:
-            goal = register_auto(wc, rng)
-        except RuntimeError as e:
-            failures.append(f"{spec.name} scene {k}: {e}")
-            log(f"rollouts: skipping {spec.name} scene {k}: {e}")
-            shutil.rmtree(unit)
-            continue
-        goal.save(unit / "goal.json")
-        base = done_samples
-        res = collect_rollouts(wc, unit, samples_per_scene, goal, PolicyPredictor(pol, seed=s), seed=s,
-                               cfg=cfg, rollout=rcfg, cancel=cancel,
-                               progress=lambda d, tot, info, _b=base: progress and progress(
-                                   _b + d, total, {"object": spec.name, **info}))
-        wc.close()
+            rng = np.random.default_rng(s)
+            wc.randomize(rng)
+            try:
+                goal = register_auto(wc, rng)
+            except RuntimeError as e:
+                failures.append(f"{spec.name} scene {k}: {e}")
+                log(f"rollouts: skipping {spec.name} scene {k}: {e}")
+                shutil.rmtree(unit)
+                continue
+            goal.save(unit / "goal.json")
+            base = done_samples
+            res = collect_rollouts(wc, unit, samples_per_scene, goal, PolicyPredictor(pol, seed=s), seed=s,
+                                   cfg=cfg, rollout=rcfg, cancel=cancel,
+                                   progress=lambda d, tot, info, _b=base: progress and progress(
+                                       _b + d, total, {"object": spec.name, **info}))
+        finally:
+            wc.close()
         if res["cancelled"]:
             break
         tmp = marker.with_name("DONE.json.tmp")

@@ -59,6 +59,7 @@ def cmd_collect_dataset(a) -> int:
 
 
 def cmd_collect_rollouts(a) -> int:
+    from policy.checkpoint import CheckpointError
     from policy.rollout_data import build_rollout_dataset
     from studio.cli import _die
 
@@ -75,7 +76,7 @@ def cmd_collect_rollouts(a) -> int:
         res = build_rollout_dataset(ckpt, a.objects.split(","), a.out, scenes_per_object=a.scenes,
                                     samples_per_scene=a.samples, seed=a.seed, max_iters=a.max_iters,
                                     progress=prog)
-    except (ValueError, NotADirectoryError) as e:
+    except (ValueError, NotADirectoryError, CheckpointError) as e:
         _die(str(e))
     finally:
         bar.close()

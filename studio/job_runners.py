@@ -145,7 +145,7 @@ def _train(app, p: _P):
 
 
 def _finetune(app, p: _P):
-    from policy.finetune import FinetuneConfig
+    from policy.finetune import ROLLOUT_SEED_BASE, FinetuneConfig
 
     _FT = FinetuneConfig()
     snap = app.call("snapshot_scene")
@@ -158,12 +158,14 @@ def _finetune(app, p: _P):
              "steps": p.int("steps", _FT.steps, 1, 200_000), "batch": p.int("batch", _FT.batch, 1, 1024),
              "lr": p.float("lr", _FT.lr, 1e-7, 1.0), "yaw_weight": p.float("yaw_weight", _FT.yaw_weight, 0.0, 100.0),
              "eval_trials": p.int("eval_trials", 10, 1, 200),
-             "eval_seed": p.int("eval_seed", 100, 0, 2**31 - 1), "skip_before": p.bool("skip_before", False),
+             "eval_seed": p.int("eval_seed", _FT.eval_seed, 0, ROLLOUT_SEED_BASE - 1), "skip_before": p.bool("skip_before", False),
              "threads": _threads(p), "load_after": p.bool("load_after", True)}
     p.done()
-    if clean["wiggle_fraction"] + clean["rollout_fraction"] > 1.0:
-        raise BadRequest(f"finetune.wiggle_fraction + finetune.rollout_fraction must be at most 1, got "
-                         f"{clean['wiggle_fraction']} + {clean['rollout_fraction']}")
+    try:    # the config's own cross-field rules (fractions, rounds vs steps, seed ranges)
+        FinetuneConfig(**{k: clean[k] for k in ("sim_minutes", "wiggle_fraction", "rollout_fraction",
+                                                "rollout_rounds", "steps", "eval_seed")}, seed=snap["seed"])
+    except ValueError as e:
+        raise BadRequest(f"finetune: {e}") from None
     if snap["goal"] is None:
         raise Conflict("register a goal first (POST /api/goal)")
     init = str(app.store.checkpoint_path(clean["init"]))

@@ -262,8 +262,10 @@ def test_train_eval_finetune_jobs(api):
     r = api.post("/api/jobs", json={"kind": "eval", "params": {"controller": "oracle", "trials": 1}}).json()
     j = wait_job(api, r["id"], 120)
     assert j["state"] == "succeeded" and j["result"]["trials"] == 1, j
-    bad(api.post("/api/jobs", json={"kind": "finetune", "params": {"wiggle_fraction": 0.5, "rollout_fraction": 0.6}}),
-        400)
+    assert "rollout_fraction" in bad(api.post("/api/jobs", json={"kind": "finetune", "params": {
+        "wiggle_fraction": 0.5, "rollout_fraction": 0.6}}), 400)
+    assert "rollout_rounds" in bad(api.post("/api/jobs", json={"kind": "finetune", "params": {
+        "steps": 1, "rollout_rounds": 2}}), 400)
     r = api.post("/api/jobs", json={"kind": "finetune", "params": {
         "init": "tiny", "out": "ft", "sim_minutes": 0.05, "steps": 2, "batch": 4, "eval_trials": 1,
         "yaw_weight": 2.0, "load_after": False}}).json()

@@ -224,6 +224,15 @@ def test_finetune_config_refuses_fractions_over_one_and_zero_rounds():
         FinetuneConfig(wiggle_fraction=0.2, rollout_fraction=0.9)
     with pytest.raises(ValueError, match="rollout_rounds"):
         FinetuneConfig(rollout_rounds=0)
+    with pytest.raises(ValueError, match="rollout_rounds"):
+        FinetuneConfig(steps=1, rollout_rounds=2)
+    from policy.finetune import ROLLOUT_SEED_BASE, rollout_seed
+    with pytest.raises(ValueError, match="eval_seed"):
+        FinetuneConfig(eval_seed=ROLLOUT_SEED_BASE)
+    # Rollout attempts (trial seed 1000 * rollout_seed + k) never replay an evaluation trial
+    # (1000 * eval_seed + t with eval_seed < the base), whatever the scene seed.
+    assert all(rollout_seed(s, r) >= ROLLOUT_SEED_BASE for s in (0, 98, 99, 10**6) for r in range(3))
+    assert len({rollout_seed(s, r) for s in range(5) for r in range(3)}) == 15
     p = subprocess.run([sys.executable, "-m", "studio.cli", "finetune", "--object", "rectangle", "--out",
                         "/nonexistent/x.safetensors", "--rollout-fraction", "0.9"],
                        capture_output=True, text=True, env=ENV, timeout=120)

@@ -35,7 +35,7 @@ def main() -> int:
     seeds = [int(s) for s in a.seeds.split(",")]
     rows = []
     for name, kw in json.loads(a.variants).items():
-        cfg = FinetuneConfig(skip_before=True, eval_seed=seeds[0], **kw)
+        cfg = FinetuneConfig(**{"skip_before": True, "eval_seed": seeds[0], **kw})
         work = Path(a.work) / name
         t = time.time()
         res = finetune(spec, a.init, work / f"{spec.name}.safetensors", work, cfg)
