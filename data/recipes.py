@@ -16,6 +16,7 @@ import threading
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 
@@ -61,20 +62,18 @@ def expand_objects(names: list[str]) -> list[ObjectSpec]:
     return out
 
 
-def build(recipe: Recipe, out_dir: str | Path, *, progress=None,
-          cancel: threading.Event | None = None, log=None) -> dict:
-    """Build (or finish building) the dataset. Returns a summary; writes RECIPE.json."""
-    cfg = CollectConfig(hz=recipe.hz, wiggle_rub_power=recipe.wiggle_rub_power,  # validates first
-                        wiggle_lift_to_move=recipe.wiggle_lift_to_move)
-    out = Path(out_dir)
-    if out.exists() and not out.is_dir():
-        raise NotADirectoryError(f"dataset path {out} exists and is not a directory")
-    out.mkdir(parents=True, exist_ok=True)
+def build_scenes(specs: list[ObjectSpec], scenes_per_object: int, out: Path, seed: int,
+                 wc_cfg: WorkcellConfig, per_unit: int, collect: Callable, *, kind: str,
+                 cancel: threading.Event | None = None, log=None) -> dict:
+    """The resumable unit loop every scene-based dataset shares: for each (object, scene)
+    unit, a folder with a randomised scene (seed `seed * 100003 + i`), its scripted goal
+    registration and whatever `collect(wc, unit_dir, goal, unit_seed, base, spec)` writes
+    there. `collect` returns (DONE record, cancelled); a finished unit is marked by an
+    atomic DONE.json and skipped on a rerun, an unfinished one (a crash) is redone whole,
+    a scene whose registration fails is skipped and reported. Returns {"units",
+    "samples_target", "done_samples", "failures", "wall_s"}."""
     log = log or (lambda msg: print(msg, file=sys.stderr, flush=True))
-    (out / "RECIPE.json").write_text(json.dumps(recipe.to_dict(), indent=1))
-    specs = expand_objects(recipe.objects)
-    units = [(s, k) for s in specs for k in range(recipe.scenes_per_object)]
-    per_unit = recipe.sweep_per_scene + recipe.wiggle_per_scene
+    units = [(s, k) for s in specs for k in range(scenes_per_object)]
     total = len(units) * per_unit
     done_samples = 0
     t0 = time.time()
@@ -90,38 +89,58 @@ def build(recipe: Recipe, out_dir: str | Path, *, progress=None,
         if unit.exists():       # unfinished by a crash: redo it whole
             shutil.rmtree(unit)
         unit.mkdir(parents=True)
-        seed = recipe.seed * 100003 + i
-        wc = Workcell(spec, recipe.workcell_config(), seed=seed)
-        rng = np.random.default_rng(seed)
-        wc.randomize(rng)
+        unit_seed = seed * 100003 + i
+        wc = Workcell(spec, wc_cfg, seed=unit_seed)
         try:
-            goal = register_auto(wc, rng)
-        except RuntimeError as e:
-            failures.append(f"{spec.name} scene {k}: {e}")
-            log(f"recipe: skipping {spec.name} scene {k}: {e}")
-            shutil.rmtree(unit)
-            continue
-        goal.save(unit / "goal.json")
-        base = done_samples
-
-        def prog(done, tot, info, _base=base):
-            if progress is not None:
-                progress(_base + done, total, {"object": spec.name, "scene": k})
-
-        r1 = collect_sweep(wc, unit, recipe.sweep_per_scene, goal, seed=seed, cfg=cfg, progress=prog,
-                           cancel=cancel)
-        base += r1["samples"]
-        r2 = collect_wiggle(wc, unit, recipe.wiggle_per_scene, goal, seed=seed + 1, cfg=cfg,
-                            progress=lambda d, t, inf, _b=base: progress and progress(_b + d, total, {"object": spec.name}),
-                            cancel=cancel)
-        if r1["cancelled"] or r2["cancelled"]:
+            rng = np.random.default_rng(unit_seed)
+            wc.randomize(rng)
+            try:
+                goal = register_auto(wc, rng)
+            except RuntimeError as e:
+                failures.append(f"{spec.name} scene {k}: {e}")
+                log(f"{kind}: skipping {spec.name} scene {k}: {e}")
+                shutil.rmtree(unit)
+                continue
+            goal.save(unit / "goal.json")
+            record, cancelled = collect(wc, unit, goal, unit_seed, done_samples, spec)
+        finally:
+            wc.close()
+        if cancelled:
             break
         tmp = marker.with_name("DONE.json.tmp")
-        tmp.write_text(json.dumps({"sweep": r1["samples"], "wiggle": r2["samples"],
-                                   "goal_error_mm": goal.error_mm, "seed": seed}))
+        tmp.write_text(json.dumps({**record, "goal_error_mm": goal.error_mm, "seed": unit_seed}))
         os.replace(tmp, marker)
         done_samples += per_unit
-        log(f"recipe: {spec.name} scene {k} done ({done_samples}/{total} samples, "
+        log(f"{kind}: {spec.name} scene {k} done ({done_samples}/{total} samples, "
             f"{done_samples / max(time.time() - t0, 1e-9):.0f}/s)")
     return {"units": len(units), "samples_target": total, "done_samples": done_samples,
             "failures": failures, "wall_s": round(time.time() - t0, 1)}
+
+
+def build(recipe: Recipe, out_dir: str | Path, *, progress=None,
+          cancel: threading.Event | None = None, log=None) -> dict:
+    """Build (or finish building) the dataset. Returns a summary; writes RECIPE.json."""
+    cfg = CollectConfig(hz=recipe.hz, wiggle_rub_power=recipe.wiggle_rub_power,  # validates first
+                        wiggle_lift_to_move=recipe.wiggle_lift_to_move)
+    out = Path(out_dir)
+    if out.exists() and not out.is_dir():
+        raise NotADirectoryError(f"dataset path {out} exists and is not a directory")
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "RECIPE.json").write_text(json.dumps(recipe.to_dict(), indent=1))
+    specs = expand_objects(recipe.objects)
+    per_unit = recipe.sweep_per_scene + recipe.wiggle_per_scene
+    total = len(specs) * recipe.scenes_per_object * per_unit
+
+    def collect(wc, unit, goal, seed, base, spec):
+        def prog(done, tot, info, _base=base):
+            if progress is not None:
+                progress(_base + done, total, {"object": spec.name, "scene": unit.name})
+
+        r1 = collect_sweep(wc, unit, recipe.sweep_per_scene, goal, seed=seed, cfg=cfg, progress=prog,
+                           cancel=cancel)
+        r2 = collect_wiggle(wc, unit, recipe.wiggle_per_scene, goal, seed=seed + 1, cfg=cfg,
+                            progress=lambda d, t, inf: prog(r1["samples"] + d, t, inf), cancel=cancel)
+        return {"sweep": r1["samples"], "wiggle": r2["samples"]}, r1["cancelled"] or r2["cancelled"]
+
+    return build_scenes(specs, recipe.scenes_per_object, out, recipe.seed, recipe.workcell_config(), per_unit,
+                        collect, kind="recipe", cancel=cancel, log=log)

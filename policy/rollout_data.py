@@ -103,14 +103,8 @@ def build_rollout_dataset(checkpoint: str | Path, objects: list[str], out_dir: s
     """
     import json
     import os
-    import shutil
-    import sys
-    import time
 
-    import numpy as np
-
-    from data.goal import register_auto
-    from data.recipes import expand_objects
+    from data.recipes import build_scenes, expand_objects
     from policy.checkpoint import load_checkpoint, read_meta
     from policy.rollout import PolicyPredictor
     from sim.scene import WorkcellConfig
@@ -129,7 +123,6 @@ def build_rollout_dataset(checkpoint: str | Path, objects: list[str], out_dir: s
         raise ValueError(f"objects named more than once: {dup}")
     pol, _ = load_checkpoint(checkpoint)
     out.mkdir(parents=True, exist_ok=True)
-    log = log or (lambda msg: print(msg, file=sys.stderr, flush=True))
     recipe = {"kind": "rollout", "checkpoint": str(checkpoint),
               "checkpoint_sha256": read_meta(checkpoint)["weights_sha256"], "objects": list(objects),
               "scenes_per_object": scenes_per_object, "samples_per_scene": samples_per_scene,
@@ -146,48 +139,15 @@ def build_rollout_dataset(checkpoint: str | Path, objects: list[str], out_dir: s
     os.replace(tmp, out / "RECIPE.json")
     cfg = CollectConfig(hz=15.0)
     rcfg = RolloutConfig(controller="c2f", max_iters=max_iters)
-    units = [(s, k) for s in specs for k in range(scenes_per_object)]
-    total = len(units) * samples_per_scene
-    done_samples, failures, t0 = 0, [], time.time()
-    for i, (spec, k) in enumerate(units):
-        if cancel is not None and cancel.is_set():
-            break
-        unit = out / spec.name / f"scene{k:02d}"
-        marker = unit / "DONE.json"
-        if marker.exists():
-            done_samples += samples_per_scene
-            continue
-        if unit.exists():        # unfinished by a crash: redo it whole
-            shutil.rmtree(unit)
-        unit.mkdir(parents=True)
-        s = seed * 100003 + i
-        wc = Workcell(spec, WorkcellConfig(**pol.cfg.camera()), seed=s)
-        try:
-            rng = np.random.default_rng(s)
-            wc.randomize(rng)
-            try:
-                goal = register_auto(wc, rng)
-            except RuntimeError as e:
-                failures.append(f"{spec.name} scene {k}: {e}")
-                log(f"rollouts: skipping {spec.name} scene {k}: {e}")
-                shutil.rmtree(unit)
-                continue
-            goal.save(unit / "goal.json")
-            base = done_samples
-            res = collect_rollouts(wc, unit, samples_per_scene, goal, PolicyPredictor(pol, seed=s), seed=s,
-                                   cfg=cfg, rollout=rcfg, cancel=cancel,
-                                   progress=lambda d, tot, info, _b=base: progress and progress(
-                                       _b + d, total, {"object": spec.name, **info}))
-        finally:
-            wc.close()
-        if res["cancelled"]:
-            break
-        tmp = marker.with_name("DONE.json.tmp")
-        tmp.write_text(json.dumps({"rollout": res["samples"], "attempts": res["attempts"],
-                                   "successes": res["successes"], "goal_error_mm": goal.error_mm, "seed": s}))
-        os.replace(tmp, marker)
-        done_samples += samples_per_scene
-        log(f"rollouts: {spec.name} scene {k} done: {res['successes']}/{res['attempts']} attempts inserted "
-            f"({done_samples}/{total} samples, {done_samples / max(time.time() - t0, 1e-9):.0f}/s)")
-    return {"units": len(units), "samples_target": total, "done_samples": done_samples,
-            "failures": failures, "wall_s": round(time.time() - t0, 1)}
+    total = len(specs) * scenes_per_object * samples_per_scene
+
+    def collect(wc, unit, goal, s, base, spec):
+        res = collect_rollouts(wc, unit, samples_per_scene, goal, PolicyPredictor(pol, seed=s), seed=s,
+                               cfg=cfg, rollout=rcfg, cancel=cancel,
+                               progress=lambda d, tot, info: progress and progress(
+                                   base + d, total, {"object": spec.name, **info}))
+        return ({"rollout": res["samples"], "attempts": res["attempts"], "successes": res["successes"]},
+                res["cancelled"])
+
+    return build_scenes(specs, scenes_per_object, out, seed, WorkcellConfig(**pol.cfg.camera()),
+                        samples_per_scene, collect, kind="rollouts", cancel=cancel, log=log)
