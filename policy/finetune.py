@@ -67,7 +67,9 @@ class FinetuneConfig:
     # generalist (measured): the faster one is the default.
     steps: int = 400
     batch: int = 32
-    lr: float = 1e-4
+    # With the rollout rounds, lr 3e-4 gave doughnut 28/30 at its registered socket (trial
+    # seeds 100, 7, 8) against 24-25 at 1e-4 (tools/finetune_variants.py, measured).
+    lr: float = 3e-4
     eval_trials: int = 10
     eval_seed: int = 100
     seed: int = 0
