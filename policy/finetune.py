@@ -48,10 +48,11 @@ def rollout_seed(seed: int, round_index: int) -> int:
 class FinetuneConfig:
     sim_minutes: float = 4.0          # of targeted data at 15 Hz
     wiggle_fraction: float = 0.2
-    # Frames of the init policy's own c2f attempts at the registered socket, labelled from
-    # the registered goal (policy.rollout_data): they show the states a policy that errs on
-    # this object drifts into, which sweep and wiggle never reach. Taken out of the sweep's
-    # share, so the total stays sim_minutes.
+    # Frames of the policy's own c2f attempts at the registered socket (the init policy's in
+    # round 1, the last round's model after), labelled from the registered goal
+    # (policy.rollout_data): they show the states a policy that errs on this object drifts
+    # into, which sweep and wiggle never reach. Taken out of the sweep's share, so the total
+    # stays sim_minutes.
     rollout_fraction: float = 0.25
     # DAgger rounds: each collects its share of the rollout frames with the previous
     # round's model and trains steps / rounds on all data so far.
@@ -63,8 +64,9 @@ class FinetuneConfig:
     # rest (data.collect.scripted_wiggle).
     wiggle_rub_power: float = 1.0
     wiggle_lift_to_move: bool = True
-    # 400 steps at lr 1e-4 and 800 at 3e-4 both gave 2/10 on automate-00417 from the v4
-    # generalist (measured): the faster one is the default.
+    # Steps: 400 at lr 1e-4 and 800 at 3e-4 both gave 2/10 on automate-00417 from the v4
+    # generalist, and 800 gave doughnut no more than 400 with the rollout rounds (measured):
+    # the faster count is the default.
     steps: int = 400
     batch: int = 32
     # With the rollout rounds, lr 3e-4 gave doughnut 28/30 at its registered socket (trial
