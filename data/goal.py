@@ -9,13 +9,13 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
 
+from sim.files import atomic_write_json
 from sim.guided import guided_insertion
 from sim.pose import wrap_angle
 from sim.workcell import Workcell
@@ -38,11 +38,7 @@ class GoalRecord:
 
     def save(self, path: str | Path) -> None:
         """Atomic JSON write (tmp + rename), so a crash never leaves half a goal file."""
-        p = Path(path)
-        p.parent.mkdir(parents=True, exist_ok=True)
-        tmp = p.with_name(p.name + ".tmp")
-        tmp.write_text(json.dumps(self.to_dict(), indent=1))
-        os.replace(tmp, p)
+        atomic_write_json(path, self.to_dict(), indent=1)
 
     @classmethod
     def load(cls, path: str | Path) -> "GoalRecord":

@@ -9,7 +9,6 @@ the unit in progress.
 from __future__ import annotations
 
 import json
-import os
 import shutil
 import sys
 import threading
@@ -22,6 +21,7 @@ import numpy as np
 
 from data.collect import CollectConfig, collect_sweep, collect_wiggle
 from data.goal import register_auto
+from sim.files import atomic_write_json
 from sim.objects import ObjectSpec, library, resolve_object
 from sim.scene import WorkcellConfig
 from sim.workcell import Workcell
@@ -107,9 +107,7 @@ def build_scenes(specs: list[ObjectSpec], scenes_per_object: int, out: Path, see
             wc.close()
         if cancelled:
             break
-        tmp = marker.with_name("DONE.json.tmp")
-        tmp.write_text(json.dumps({**record, "goal_error_mm": goal.error_mm, "seed": unit_seed}))
-        os.replace(tmp, marker)
+        atomic_write_json(marker, {**record, "goal_error_mm": goal.error_mm, "seed": unit_seed})
         done_samples += per_unit
         log(f"{kind}: {spec.name} scene {k} done ({done_samples}/{total} samples, "
             f"{done_samples / max(time.time() - t0, 1e-9):.0f}/s)")

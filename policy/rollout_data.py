@@ -21,6 +21,7 @@ from typing import Callable
 from data.collect import CollectConfig, Collector
 from data.goal import GoalRecord
 from policy.rollout import InsertionRollout, Predictor, RolloutConfig
+from sim.files import atomic_write_json
 from sim.workcell import Workcell
 
 Progress = Callable[[int, int, dict], None]
@@ -102,7 +103,6 @@ def build_rollout_dataset(checkpoint: str | Path, objects: list[str], out_dir: s
     (ValueError naming what differs). Returns {"units", "samples_target", "done_samples", "failures", "wall_s"}.
     """
     import json
-    import os
 
     from data.recipes import build_scenes, expand_objects
     from policy.checkpoint import load_checkpoint, read_meta
@@ -134,9 +134,7 @@ def build_rollout_dataset(checkpoint: str | Path, objects: list[str], out_dir: s
         if diff:
             raise ValueError(f"{out} holds rollouts of another recipe (differs in {diff}); "
                              f"use a new --out or delete it")
-    tmp = out / "RECIPE.json.tmp"
-    tmp.write_text(json.dumps(recipe, indent=1))
-    os.replace(tmp, out / "RECIPE.json")
+    atomic_write_json(out / "RECIPE.json", recipe, indent=1)
     cfg = CollectConfig(hz=15.0)
     rcfg = RolloutConfig(controller="c2f", max_iters=max_iters)
     total = len(specs) * scenes_per_object * samples_per_scene

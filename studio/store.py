@@ -18,6 +18,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+from sim.files import atomic_write_text
 from sim.objects import ObjectFileError, ObjectSpec, library_files, load_object_file, parse_object
 from studio.errors import BadRequest, NotFound
 from studio.validate import check_name
@@ -94,9 +95,7 @@ class Store:
         if spec.name in library_files():
             raise BadRequest(f"object name {spec.name!r} is taken by the built-in library", 409)
         p = self.root / "objects" / f"{spec.name}.toml"
-        tmp = p.with_suffix(".toml.tmp")
-        tmp.write_text(toml_text, encoding="utf-8")
-        tmp.replace(p)
+        atomic_write_text(p, toml_text)
         return spec
 
     # -------------------------------------------------------------------- goals

@@ -11,7 +11,6 @@ lateral error of the others (mm). The measurement behind the `track_gain` defaul
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import sys
 from pathlib import Path
@@ -19,6 +18,8 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from sim.files import atomic_write_json  # noqa: E402
 
 SETTINGS = {
     "bare servo (track_gain 0)": {"track_gain": 0.0},
@@ -74,12 +75,8 @@ def main() -> int:
             rows.append(r)
             print(f"{label:44s} {name:16s} inserted {r['inserted']:2d}/12  "
                   f"others {r['mean_error_mm_not_inserted']} mm", flush=True)
-    out = Path(a.json)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps({"command": "MUJOCO_GL=egl .venv/bin/python tools/servo_lean.py "
-                                          + " ".join(sys.argv[1:]), "rows": rows}, indent=1))
-    tmp.replace(out)
+    atomic_write_json(a.json, {"command": "MUJOCO_GL=egl .venv/bin/python tools/servo_lean.py "
+                                          + " ".join(sys.argv[1:]), "rows": rows}, indent=1)
     return 0
 
 
