@@ -26,6 +26,8 @@ from shapely import affinity
 from shapely.geometry import MultiPolygon, Point, Polygon, box
 from shapely.ops import unary_union
 
+from sim.errors import ObjectFileError
+
 CIRCLE_SEGMENTS = 48          # polygon sides for a circle: 0.01 mm error at r = 5 mm
 MM = 1e-3
 
@@ -63,8 +65,6 @@ def _orient_ccw(poly: Polygon) -> Polygon:
 
 def validate_geometry(spec) -> None:
     """Geometric checks of an ObjectSpec; raises ObjectFileError naming the field."""
-    from sim.objects import ObjectFileError
-
     where = f"{spec.path} [plug] profile"
     g = profile_polygon(spec.plug.profile)
     if spec.plug.profile.kind == "polygon" and not Polygon(spec.plug.profile.params["points_mm"]).is_valid:

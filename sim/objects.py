@@ -14,6 +14,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+# Re-exported: callers catch sim.objects.ObjectFileError. It lives below sim.geometry and
+# this module so that neither imports the other for it.
+from sim.errors import ObjectFileError  # noqa: F401
+
 LIBRARY_DIR = Path(__file__).parent / "library"
 SPLITS = ("train", "heldout")
 NAME_RE = re.compile(r"^[a-z0-9][a-z0-9-]*$")
@@ -23,10 +27,6 @@ GRIP_MM = 10.0
 #: Minimum free plug length below the fingertips beyond the socket depth (mm), so the
 #: fingers never touch the socket top when the plug is fully inserted.
 FINGER_CLEARANCE_MM = 4.0
-
-
-class ObjectFileError(ValueError):
-    """An object file is missing, unreadable or invalid. The message names the field."""
 
 
 @dataclass(frozen=True)
