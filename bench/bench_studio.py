@@ -30,7 +30,7 @@ import msgspec  # noqa: E402
 import numpy as np  # noqa: E402
 import zstandard  # noqa: E402
 
-from tests.studio_server import StudioServer  # noqa: E402
+from tools.studio_server import StudioServer  # noqa: E402
 
 
 def _decode(frame: bytes) -> list[dict]:

@@ -257,3 +257,37 @@ class DeltaPoseDataset(Dataset):
     def __repr__(self) -> str:
         return (f"DeltaPoseDataset({len(self.episodes)} episodes, {len(self)} samples, size={self.out_size}, "
                 f"preloaded={self.preloaded})")
+
+
+def training_dataset(dirs, kinds=None, fraction: float = 1.0, seed: int = 0):
+    """The dataset a training run reads: the episodes of `dirs` (of `kinds` only, when
+    given), a `fraction` of them chosen by whole episodes (a fraction means less
+    collection, not thinner episodes). Returns (dataset, base): `base` is the full
+    DeltaPoseDataset (preload it), `dataset` the subset trained on (the same object when
+    fraction is 1). Raises ValueError naming the problem."""
+    from torch.utils.data import Subset
+
+    for d in dirs:
+        if not Path(d).is_dir():
+            raise ValueError(f"dataset path {d} is not a directory")
+    if not 0.0 < fraction <= 1.0:
+        raise ValueError(f"fraction must be within (0, 1], got {fraction}")
+    flt = (lambda row: row.kind in kinds) if kinds else None
+    ds = DeltaPoseDataset(dirs, filter=flt)
+    if len(ds) == 0:
+        raise ValueError(f"no samples in {', '.join(map(str, dirs))}" + (f" of kind {kinds}" if kinds else ""))
+    if fraction >= 1.0:
+        return ds, ds
+    rng = np.random.default_rng(seed)
+    keep, n = [], 0
+    target = fraction * len(ds)
+    for e in rng.permutation(len(ds.episodes)):
+        if n >= target:
+            break
+        keep.append(e)
+        n += int((ds.episode_of == e).sum())
+    idx = np.nonzero(np.isin(ds.episode_of, keep))[0]
+    sub = Subset(ds, idx.tolist())
+    sub.all_delta_p = lambda: ds.all_delta_p()[idx]
+    sub.recipe = {**ds.recipe, "fraction": fraction, "samples": int(len(idx))}
+    return sub, ds

@@ -49,6 +49,10 @@ FORMAT_VERSION = 1
 _KEEP_FP32 = ("norm_center", "norm_scale")
 
 
+# The shipped generalist: what `studio eval`, fine-tuning and the studio use by default.
+DEFAULT_CHECKPOINT = Path(__file__).resolve().parents[1] / "checkpoints" / "generalist.safetensors"
+
+
 class CheckpointError(RuntimeError):
     """A checkpoint is missing, corrupt, or does not match its sidecar / config."""
 

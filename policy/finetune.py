@@ -19,7 +19,7 @@ from __future__ import annotations
 import json
 import threading
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Callable
 
@@ -112,7 +112,7 @@ def finetune(spec: ObjectSpec, init_ckpt: str | Path, out_ckpt: str | Path, work
     from policy.rollout_data import collect_rollouts
     from policy.train import TrainConfig, train
     from data.dataset import DeltaPoseDataset
-    from studio.cli_policy import run_eval
+    from policy.evaluate import run_eval
 
     cfg = cfg or FinetuneConfig()
     work = Path(work_dir)

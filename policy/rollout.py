@@ -33,6 +33,10 @@ class PolicyPredictor:
         self.ddim_steps = ddim_steps
         self.gen = torch.Generator(device=policy.device).manual_seed(seed)
 
+    def reseed(self, seed: int) -> None:
+        """Restart the sampler's noise stream (the evaluation gives each trial its own)."""
+        self.gen.manual_seed(int(seed))
+
     @torch.no_grad()
     def __call__(self, img_a: np.ndarray, img_b: np.ndarray) -> np.ndarray:
         x = torch.from_numpy(np.stack([img_a, img_b])).permute(0, 3, 1, 2).unsqueeze(0)

@@ -90,7 +90,7 @@ class TrainConfig:
     """
 
     steps: int = 2000
-    batch: int = 64
+    batch: int = 32
     lr: float = 3e-4
     weight_decay: float = 1e-4
     warmup: int = 100
@@ -100,7 +100,7 @@ class TrainConfig:
     ema_decay: float = 0.999
     val_fraction: float = 0.05
     val_block: int = 64
-    val_every: int = 250
+    val_every: int = 500
     val_max_items: int = 256
     val_samples: int = 4
     seed: int = 0

@@ -8,9 +8,8 @@ run train at a stated smaller scale (`--steps`), which the JSON records.
 from __future__ import annotations
 
 import json
-import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
@@ -84,37 +83,34 @@ EXPERIMENTS: dict[str, Experiment] = {e.name: e for e in [
 
 def _train_variant(v: Variant, data: str, steps: int, workdir: Path) -> str:
     """Train an ablation checkpoint (resumable; reused when already finished)."""
-    from studio.cli import main as studio_main
+    from data.dataset import training_dataset
+    from policy.augment import AugmentConfig
+    from policy.model import PolicyConfig
+    from policy.train import TrainConfig, train
 
     tag = "_".join(f"{k}-{val}" for k, val in sorted(v.train.items())) or "reference"
     ck = workdir / Path(data).name / f"{tag}_{steps}.safetensors"
     if ck.exists() and json.loads(ck.with_suffix(".json").read_text()).get("train_summary", {}).get("steps") == steps:
         return str(ck)
-    args = ["train", "--data", data, "--out", str(ck), "--steps", str(steps), "--batch", "32", "--preload",
-            "--val-every", str(steps)]
-    if "kinds" in v.train:
-        args += ["--kinds", v.train["kinds"]]
-    if "fraction" in v.train:
-        args += ["--fraction", str(v.train["fraction"])]
-    if v.train.get("no_color_aug"):
-        args += ["--no-color-aug"]
-    if "head" in v.train:
-        args += ["--head", v.train["head"]]
-    rc = studio_main(args)
-    if rc:
-        raise RuntimeError(f"training {tag} failed ({rc})")
+    kinds = v.train["kinds"].split(",") if "kinds" in v.train else None
+    ds, base = training_dataset([data], kinds, float(v.train.get("fraction", 1.0)), 0)
+    base.preload(progress=True)
+    # The same model `studio train` builds by default (width 32), one variant flag changed.
+    pcfg = PolicyConfig(head=v.train.get("head", "diffusion"), width=32,
+                        augment=AugmentConfig(color=not v.train.get("no_color_aug", False)))
+    train(TrainConfig(steps=steps, batch=32, val_every=steps), pcfg, ds, ck)
     return str(ck)
 
 
 def _write_json_atomic(path: Path, obj: dict) -> None:
-    from policy.checkpoint import atomic_write_bytes
+    from sim.files import atomic_write_json
 
-    atomic_write_bytes(path, json.dumps(obj, indent=1, default=str).encode())
+    atomic_write_json(path, obj, indent=1)
 
 
 def _checkpoint_val(ck: str | None) -> dict | None:
     """The offline validation errors recorded in a checkpoint's JSON (mm / deg, by kind)."""
-    from studio.cli_policy import DEFAULT_CHECKPOINT
+    from policy.checkpoint import DEFAULT_CHECKPOINT
 
     path = Path(ck or DEFAULT_CHECKPOINT).with_suffix(".json")
     try:
@@ -164,7 +160,8 @@ def run_experiment(name: str, *, trials: int | None = None, checkpoint: str | No
                    data: str = "runs/pretrain_data", train_steps: int = 1500, log: Callable = print) -> dict:
     from data.recipes import expand_objects
     from policy.rollout import PolicyPredictor
-    from studio.cli_policy import load_policy, markdown_table, run_eval
+    from policy.checkpoint import DEFAULT_CHECKPOINT, load_checkpoint
+    from policy.evaluate import markdown_table, run_eval
 
     if name not in EXPERIMENTS:
         raise KeyError(f"unknown experiment {name!r}; one of {sorted(EXPERIMENTS)}")
@@ -180,7 +177,7 @@ def run_experiment(name: str, *, trials: int | None = None, checkpoint: str | No
             ck = _train_variant(v, data, train_steps, ROOT / "runs" / "ablations")
         pred = None
         if v.controller != "oracle":
-            pol, _, ckp = load_policy(ck)
+            pol, _ = load_checkpoint(ck or DEFAULT_CHECKPOINT)
             pred = PolicyPredictor(pol, ddim_steps=v.ddim_steps, seed=exp.seed)
         rows, tr = run_eval(expand_objects(v.objects.split(",")), n, controller=v.controller, predictor=pred,
                             seed=exp.seed, perturb=v.perturb, offset_cm=v.offset_cm, clearance_mm=v.clearance_mm,
@@ -272,7 +269,7 @@ def run_finetune_table(*, checkpoint: str | None, steps: int, trials: int | None
     weights and config is read back, not redone; the table is rewritten after each object."""
     from policy.finetune import FinetuneConfig, finetune
     from sim.objects import resolve_object
-    from studio.cli_policy import DEFAULT_CHECKPOINT
+    from policy.checkpoint import DEFAULT_CHECKPOINT
 
     zs = OUT / "zero_shot.json"
     if objects:
@@ -335,39 +332,3 @@ def _finetune_table(rows, details, init, steps, yaw_weight, t0, *, complete: boo
             "objects": [d["after"] for d in details],
             "config": {"checkpoint": init, "steps": steps, "yaw_weight": yaw_weight, "command": cmd,
                        "wall_s": round(time.time() - t0, 1)}}
-
-
-def cmd_experiment(a) -> int:
-    from policy.finetune import FinetuneConfig
-
-    if a.name == "finetune":
-        OUT.mkdir(parents=True, exist_ok=True)
-        out = run_finetune_table(checkpoint=a.checkpoint, steps=a.train_steps if a.train_steps != 1500 else FinetuneConfig.steps,
-                                 trials=a.trials, objects=a.objects, yaw_weight=a.yaw_weight,
-                                 log=lambda m: print(m, file=sys.stderr, flush=True))
-        print(json.dumps({"experiment": "finetune", "rows": out["rows"]}))
-        return 0
-    if a.name == "list":
-        for k, e in EXPERIMENTS.items():
-            print(f"{k:22s} {e.title}")
-        print(f"{'finetune':22s} Fine-tuning of the objects below 9/10 in zero_shot (Table III)")
-        return 0
-    out = run_experiment(a.name, trials=a.trials, checkpoint=a.checkpoint, data=a.data, train_steps=a.train_steps,
-                         log=lambda m: print(m, file=sys.stderr, flush=True))
-    print(json.dumps({"experiment": a.name, "json": str(OUT / f"{a.name}.json"),
-                      "variants": {v["label"]: f"{sum(r['successes'] for r in v['objects'])}/"
-                                   f"{sum(r['trials'] for r in v['objects'])}" for v in out["variants"]}}))
-    return 0
-
-
-def add_commands(sub) -> None:
-    s = sub.add_parser("experiment", help="reproduce one of the paper's tables (`list` shows them)")
-    s.add_argument("name", choices=["list", "finetune", *EXPERIMENTS])
-    s.add_argument("--objects", default=None, help="finetune: these objects instead of those below 9/10")
-    s.add_argument("--trials", type=int, default=None)
-    s.add_argument("--checkpoint", default=None)
-    s.add_argument("--data", default="runs/pretrain_data", help="pretraining data (ablations retrain on it)")
-    s.add_argument("--train-steps", type=int, default=1500, help="training steps per ablation checkpoint")
-    s.add_argument("--yaw-weight", type=float, default=None,
-                   help="finetune: weight of the Δψ loss term (default: FinetuneConfig's)")
-    s.set_defaults(fn=cmd_experiment)

@@ -7,7 +7,7 @@ the job worker thread (`studio.jobs`).
 The work runs in a child process (`studio.job_process`, functions in `studio.job_work`)
 and never touches the live Workcell: the sweep rebuilds the studio's current scene from a
 snapshot taken at submit time, finetune and eval build their own seeded scenes as
-`policy.finetune` / `studio.cli_policy.run_eval` define them. Torch runs with
+`policy.finetune` / `policy.evaluate.run_eval` define them. Torch runs with
 ``threads`` intra-op threads (default 1) so the live sim keeps a core.
 """
 from __future__ import annotations

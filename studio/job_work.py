@@ -109,7 +109,7 @@ def finetune(payload: dict, progress, cancel) -> dict:
 
 def evaluate(payload: dict, progress, cancel) -> dict:
     from sim.objects import parse_object
-    from studio.cli_policy import run_eval
+    from policy.evaluate import run_eval
 
     p = payload["params"]
     _threads(p["threads"])

@@ -18,13 +18,13 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+from policy.checkpoint import DEFAULT_CHECKPOINT
 from sim.files import atomic_write_text
 from sim.objects import ObjectFileError, ObjectSpec, library_files, load_object_file, parse_object
 from studio.errors import BadRequest, NotFound
 from studio.validate import check_name
 
-ROOT = Path(__file__).resolve().parents[1]
-GENERALIST = ROOT / "checkpoints" / "generalist.safetensors"
+GENERALIST = DEFAULT_CHECKPOINT
 
 
 class Store:

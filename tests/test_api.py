@@ -10,7 +10,7 @@ from pathlib import Path
 import httpx
 import pytest
 
-from tests.studio_server import StudioServer, tiny_checkpoint, wait_job
+from tools.studio_server import StudioServer, tiny_checkpoint, wait_job
 
 HEX = Path(__file__).parent / "data" / "hex-12.toml"
 

@@ -9,7 +9,7 @@ from pathlib import Path
 import httpx
 import pytest
 
-from tests.studio_server import CHROMIUM_ARGS, StudioServer, tiny_checkpoint
+from tools.studio_server import CHROMIUM_ARGS, StudioServer, tiny_checkpoint
 
 pytest.importorskip("playwright.sync_api")
 if not Path("/usr/bin/chromium").exists():

@@ -73,7 +73,7 @@ def test_perturbation_moves_socket_once():
 def test_eval_at_a_fixed_socket_keeps_it_there():
     """Fine-tuning is judged at the registered socket: every trial keeps that socket pose
     while the start pose still changes; without socket_pose each trial draws a new one."""
-    from studio.cli_policy import run_eval
+    from policy.evaluate import run_eval
 
     pose = np.array([0.52, 0.03, 0.02, 0.4])
     spec = resolve_object("round-1")
@@ -141,7 +141,7 @@ def test_train_cli_tiny_run_and_resume(tmp_path):
     assert meta["config"]["cam_fovy_deg"] == 60.0 and meta["config"]["cam_offsamples"] == 4
     from policy.checkpoint import load_checkpoint
     from policy.rollout import PolicyPredictor
-    from studio.cli_policy import run_eval
+    from policy.evaluate import run_eval
 
     rows, _ = run_eval([resolve_object("usb-3")], 1, controller="c2f",
                        predictor=PolicyPredictor(load_checkpoint(ck)[0]), seed=0)

@@ -19,7 +19,8 @@ from policy.checkpoint import load_checkpoint  # noqa: E402
 from policy.finetune import FinetuneConfig, finetune  # noqa: E402
 from policy.rollout import PolicyPredictor  # noqa: E402
 from sim.objects import resolve_object  # noqa: E402
-from studio.cli_policy import DEFAULT_CHECKPOINT, run_eval  # noqa: E402
+from policy.checkpoint import DEFAULT_CHECKPOINT
+from policy.evaluate import run_eval  # noqa: E402
 
 
 def main() -> int:

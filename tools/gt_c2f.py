@@ -6,7 +6,6 @@ on given objects (is a failure the policy's reading, or the physics?).
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
@@ -14,24 +13,24 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from sim.objects import resolve_object  # noqa: E402
 from sim.pose import ominus  # noqa: E402
-from studio.cli_policy import run_eval  # noqa: E402
-import sim.workcell as W  # noqa: E402
+from policy.evaluate import EvalConfig, evaluate, make_workcell  # noqa: E402
+from sim.files import atomic_write_json  # noqa: E402
 
 
 class TruthPredictor:
-    """(img_a, img_b) -> (1, 4) true Δp of the workcell run_eval builds (images unused)."""
+    """(img_a, img_b) -> (1, 4) true Δp of the workcell it is evaluated in (images unused)."""
 
     camera = None
 
     def __init__(self):
         self.wc = None
-        orig = W.Workcell.__init__
-        me = self
 
-        def init(wc, *a, **k):
-            orig(wc, *a, **k)
-            me.wc = wc
-        W.Workcell.__init__ = init   # run_eval builds its own workcell: remember it
+    def workcell(self, cfg: EvalConfig):
+        """The evaluation's workcell builder: builds the default one and keeps it."""
+        def build(spec):
+            self.wc = make_workcell(spec, cfg, None)
+            return self.wc
+        return build
 
     def __call__(self, img_a, img_b):
         wc = self.wc
@@ -48,13 +47,14 @@ def main() -> int:
     pred = TruthPredictor()
     rows = []
     for name in a.objects.split(","):
-        r, trials = run_eval([resolve_object(name)], a.trials, controller="c2f", predictor=pred, seed=a.seed)
+        cfg = EvalConfig(trials=a.trials, controller="c2f", seed=a.seed)
+        r, trials = evaluate([resolve_object(name)], pred, cfg, workcell=pred.workcell(cfg))
         rows.append({**r[0], "failures": [{"seed": t["seed"], "final_error_mm": t["final_error_mm"],
                                            "phases": t["phases"]} for t in trials if not t["success"]]})
         print(f"{name}: {r[0]['successes']}/{r[0]['trials']}, mean steps {r[0]['mean_steps']}", flush=True)
     out = {"command": "tools/gt_c2f.py " + " ".join(sys.argv[1:]), "objects": rows}
     if a.json:
-        Path(a.json).write_text(json.dumps(out, indent=1))
+        atomic_write_json(a.json, out, indent=1)
     return 0
 
 

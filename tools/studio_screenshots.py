@@ -19,7 +19,7 @@ sys.path.insert(0, str(ROOT))
 
 import httpx  # noqa: E402
 
-from tests.studio_server import CHROMIUM_ARGS, StudioServer, tiny_checkpoint, wait_job  # noqa: E402
+from tools.studio_server import CHROMIUM_ARGS, StudioServer, tiny_checkpoint, wait_job  # noqa: E402
 
 
 def main() -> int:

@@ -19,27 +19,29 @@ def main() -> int:
         return 2
     db = float(sys.argv[1])
     clearances = [float(x) for x in sys.argv[2].split(",")]
-    from sim import scene
-
-    # run_eval builds its own WorkcellConfig: give every one made in this process the band.
-    init = scene.WorkcellConfig.__init__
-
-    def init_with_band(self, *a, **k):
-        init(self, *a, **k)
-        self.track_deadband_m = db
-
-    scene.WorkcellConfig.__init__ = init_with_band
-    assert scene.WorkcellConfig().track_deadband_m == db
+    from dataclasses import replace
 
     from data.recipes import expand_objects
+    from policy.checkpoint import DEFAULT_CHECKPOINT, load_checkpoint
+    from policy.evaluate import EvalConfig, evaluate, make_workcell
     from policy.rollout import PolicyPredictor
-    from studio.cli_policy import load_policy, run_eval
+    from sim.workcell import Workcell
 
-    pol, _, _ = load_policy(None)
+    pol, _ = load_checkpoint(DEFAULT_CHECKPOINT)
     specs = expand_objects(["rectangle", "round-1", "type-c", "key"])
     for c in clearances:
-        rows, _ = run_eval(specs, 10, controller="c2f", predictor=PolicyPredictor(pol, seed=0), seed=0,
-                           clearance_mm=c)
+        cfg = EvalConfig(trials=10, controller="c2f", seed=0, clearance_mm=c)
+        pred = PolicyPredictor(pol, seed=0)
+
+        def with_band(spec):
+            # The evaluation's workcell with this dead band (the workcell config is the
+            # only place the band is set).
+            wc = make_workcell(spec, cfg, pred)
+            band = Workcell(spec, replace(wc.cfg, track_deadband_m=db), seed=0)
+            wc.close()
+            return band
+
+        rows, _ = evaluate(specs, pred, cfg, workcell=with_band)
         print(f"dead band {db * 1e3:.1f} mm, clearance {c} mm: {sum(r['successes'] for r in rows)}/40 "
               f"{[(r['object'], r['successes']) for r in rows]}", flush=True)
     return 0

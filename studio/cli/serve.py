@@ -39,7 +39,7 @@ def cmd_serve(a) -> int:
 
     from studio.api import create_api
     from studio.app import StudioApp, StudioConfig
-    from studio.cli import _die
+    from studio.cli.common import die as _die
     from studio.errors import StudioError
     from sim.objects import ObjectFileError
 
@@ -95,7 +95,7 @@ def cmd_serve(a) -> int:
     return 0
 
 
-def add_commands(sub) -> None:
+def register(sub, groups) -> None:
     s = sub.add_parser("serve", help="the web studio (viser page + REST API)")
     s.add_argument("--host", default="127.0.0.1", help="bind address (non-loopback needs the printed token)")
     s.add_argument("--port", type=int, default=8080, help="viser page port")

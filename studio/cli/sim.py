@@ -1,45 +1,13 @@
-"""`studio`: the one command-line entry point. Subcommands are thin: they parse, call the
-layer that owns the work, and print (JSON as the last line where `--json` is given)."""
+"""`studio sim check|table` and `studio render`: the workcell on its own."""
 from __future__ import annotations
 
-import argparse
 import json
-import os
 import sys
 import time
-from pathlib import Path
 
-os.environ.setdefault("MUJOCO_GL", "egl")
-
-
-def _die(msg: str, code: int = 2) -> None:
-    print(f"studio: error: {msg}", file=sys.stderr)
-    raise SystemExit(code)
+from studio.cli.common import command_line, number, resolve, write_json
 
 
-def _resolve(name_or_path: str):
-    from sim.objects import ObjectFileError, resolve_object
-
-    try:
-        return resolve_object(name_or_path)
-    except ObjectFileError as e:
-        _die(str(e))
-
-
-# ---------------------------------------------------------------------------- objects
-def cmd_objects(a) -> int:
-    from sim.objects import library
-
-    objs = [o.summary() for o in library()]
-    if a.json:
-        print(json.dumps(objs))
-    else:
-        for o in objs:
-            print(f"{o['name']:18s} {o['split']:8s} {o['category']:12s} symmetry={o['symmetry']}")
-    return 0
-
-
-# -------------------------------------------------------------------------------- sim
 def _workcell(a, spec):
     from sim.scene import WorkcellConfig
     from sim.workcell import Workcell
@@ -54,7 +22,9 @@ def cmd_sim_check(a) -> int:
 
     from sim.guided import guided_insertion
 
-    spec = _resolve(a.object)
+    if a.clearance_mm is not None:
+        number(a.clearance_mm, "--clearance-mm", 0.01, 5.0)
+    spec = resolve(a.object)
     wc = _workcell(a, spec)
     rng = np.random.default_rng(a.seed)
     scene = wc.randomize(rng)
@@ -82,10 +52,13 @@ def cmd_sim_table(a) -> int:
     from sim.scene import WorkcellConfig
     from sim.workcell import Workcell
 
-    specs = library() if not a.objects else [_resolve(n) for n in a.objects.split(",")]
+    specs = library() if not a.objects else [resolve(n) for n in a.objects.split(",")]
     if a.categories:
         cats = set(a.categories.split(","))
         specs = [s for s in specs if s.category in cats]
+    for c in a.clearance_mm:
+        if c >= 0:
+            number(c, "--clearance-mm", 0.01, 5.0)
     rows = []
     t0 = time.time()
     for c in a.clearance_mm:
@@ -102,23 +75,24 @@ def cmd_sim_table(a) -> int:
             rows.append({"object": spec.name, "split": spec.split, "category": spec.category,
                          "clearance_mm": wc.spec.socket.clearance_mm, "trials": a.seeds,
                          "inserted": ok, "min_depth_mm": min(depths)})
-    out = {"rows": rows, "wall_s": round(time.time() - t0, 1),
-           "command": " ".join(["studio", *sys.argv[1:]])}
+            wc.close()
+    out = {"rows": rows, "wall_s": round(time.time() - t0, 1), "command": command_line()}
     for r in rows:
         print(f"| {r['object']:16s} | {r['split']:7s} | {r['clearance_mm']:.2f} | {r['inserted']}/{r['trials']} |")
     if a.json:
-        Path(a.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(a.json).write_text(json.dumps(out, indent=1))
+        write_json(a.json, out)
     return 0 if all(r["inserted"] == r["trials"] for r in rows) else 1
 
 
 def cmd_render(a) -> int:
+    from pathlib import Path
+
     import cv2
     import numpy as np
 
     from sim.regions import SweepBox
 
-    spec = _resolve(a.object)
+    spec = resolve(a.object)
     wc = _workcell(a, spec)
     rng = np.random.default_rng(a.seed)
     wc.randomize(rng)
@@ -137,16 +111,8 @@ def cmd_render(a) -> int:
     return 0
 
 
-# ------------------------------------------------------------------------------ main
-def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="studio", description="EasyInsert Studio")
-    sub = p.add_subparsers(dest="cmd", required=True)
-
-    s = sub.add_parser("objects", help="list the built-in object library")
-    s.add_argument("--json", action="store_true")
-    s.set_defaults(fn=cmd_objects)
-
-    sim = sub.add_parser("sim", help="workcell checks").add_subparsers(dest="simcmd", required=True)
+def register(sub, groups) -> None:
+    sim = groups.get("sim", "workcell checks")
     s = sim.add_parser("check", help="guided insertion in a freshly randomised scene")
     s.add_argument("--object", required=True, help="library name or path to a .toml object file")
     s.add_argument("--seed", type=int, default=0)
@@ -168,21 +134,3 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--size", type=int, default=None, help="image size in px (default: config)")
     s.set_defaults(fn=cmd_render)
-
-    from studio import cli_more
-
-    cli_more.add_commands(sub)
-    return p
-
-
-def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
-    try:
-        return int(args.fn(args) or 0)
-    except KeyboardInterrupt:
-        print("studio: interrupted", file=sys.stderr)
-        return 130
-
-
-if __name__ == "__main__":
-    sys.exit(main())

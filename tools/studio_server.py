@@ -1,4 +1,4 @@
-"""Test helpers for the studio: a tiny policy checkpoint and a real `studio serve`
+"""Helpers that drive a real studio (tests, screenshots, benchmarks): a tiny policy checkpoint and a real `studio serve`
 subprocess on free ports (shared per test module)."""
 from __future__ import annotations
 

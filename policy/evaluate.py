@@ -1,0 +1,182 @@
+"""The evaluation harness (SPEC §7): objects × trials of one controller, each trial a fresh
+scene, returning per-object rows and per-trial records.
+
+Every trial's randomness derives from its own (seed, object, trial) — its scene (socket
+pose, start pose, distractors, lights, table) and the diffusion sampler's noise — so a
+trial's result never depends on which other objects or trials ran before it, nor on how
+many workers run them. Two scene modes:
+
+``per-object`` (default)
+    the scene of trial t of object o is drawn from (seed, o, t): a table of N objects × T
+    trials covers N·T scenes. Controllers, checkpoints and variants evaluated at the same
+    seed still see the same scene for the same (object, trial), so they stay paired.
+``paired``
+    every object sees the same T scenes, drawn from seed·1000 + t (the protocol used before
+    the per-object mode; kept for ablations that compare objects in the same scenes).
+
+Used by `studio eval`, the experiments, fine-tuning's before/after and the studio's
+eval job. Front ends only parse and print.
+"""
+from __future__ import annotations
+
+import threading
+import zlib
+from dataclasses import dataclass, field, replace
+from typing import Callable, Iterable
+
+import numpy as np
+
+from policy.controller import C2FParams
+from policy.rollout import CONTROLLERS, InsertionRollout, Predictor, RolloutConfig
+from sim.objects import ObjectSpec
+from sim.scene import WorkcellConfig
+from sim.workcell import Workcell
+
+SCENE_MODES = ("per-object", "paired")
+
+TrialHook = Callable[[str, int, dict], None]          # (object name, trial index, record)
+
+
+@dataclass
+class EvalConfig:
+    """What one evaluation table is: the defaults `studio eval` derives its flags from."""
+
+    trials: int = 10
+    controller: str = "c2f"
+    seed: int = 0
+    scenes: str = "per-object"
+    perturb: bool = False                           # move socket + distractors 1-3 cm once
+    offset_cm: tuple[float, float] = (3.0, 6.0)     # start offset from the goal, cm
+    clearance_mm: float | None = None               # None: each object's own
+    distractors: tuple[int, int] | None = None      # None: the workcell's default range
+    socket_pose: tuple[float, float, float, float] | None = None   # fixed socket (x, y, z m, yaw rad)
+    c2f: dict = field(default_factory=dict)         # C2FParams overrides
+
+    def __post_init__(self):
+        if self.trials < 1:
+            raise ValueError(f"trials must be >= 1, got {self.trials}")
+        if self.controller not in CONTROLLERS:
+            raise ValueError(f"controller must be one of {CONTROLLERS}, got {self.controller!r}")
+        if self.scenes not in SCENE_MODES:
+            raise ValueError(f"scenes must be one of {SCENE_MODES}, got {self.scenes!r}")
+        lo, hi = self.offset_cm
+        if not 0 <= lo <= hi:
+            raise ValueError(f"offset_cm: need 0 <= lo <= hi, got {self.offset_cm}")
+
+
+def _name_key(name: str) -> int:
+    return zlib.crc32(name.encode())
+
+
+def trial_seed(seed: int, object_name: str, trial: int, scenes: str = "per-object") -> int:
+    """The scene seed of one trial (see the module docstring)."""
+    if scenes == "paired":
+        return seed * 1000 + trial
+    return int(np.random.SeedSequence([seed, _name_key(object_name), trial]).generate_state(1)[0])
+
+
+def sampler_seed(seed: int, object_name: str, trial: int) -> int:
+    """The diffusion sampler's seed for one trial: its own stream, in both scene modes."""
+    return int(np.random.SeedSequence([seed, _name_key(object_name), trial, 1]).generate_state(1)[0])
+
+
+def make_workcell(spec: ObjectSpec, cfg: EvalConfig, predictor: Predictor | None, seed: int = 0) -> Workcell:
+    """The workcell of one object: the cameras the predictor's policy was trained on (its
+    `camera`); the oracle, which sees no image, gets the default cameras."""
+    kw = dict(getattr(predictor, "camera", None) or {})
+    if cfg.distractors is not None:
+        kw["distractors"] = cfg.distractors
+    wc = Workcell(spec, WorkcellConfig(clearance_mm=cfg.clearance_mm, **kw), seed=seed)
+    if cfg.socket_pose is not None:
+        wc.set_socket_pose(np.asarray(cfg.socket_pose, dtype=np.float64))
+    return wc
+
+
+def run_trial(wc: Workcell, predictor: Predictor | None, cfg: EvalConfig, trial: int,
+              on_tick: Callable | None = None) -> dict:
+    """One trial of `wc`'s object; the record of `InsertionRollout.summary()` plus its
+    object, trial index and seeds. Depends only on (cfg.seed, object, trial)."""
+    name = wc.spec.name
+    ts = trial_seed(cfg.seed, name, trial, cfg.scenes)
+    if predictor is not None and hasattr(predictor, "reseed"):
+        predictor.reseed(sampler_seed(cfg.seed, name, trial))
+    # Forget the previous trial: the IK seed (q_cmd) and the solver's warm start would
+    # otherwise carry one trial's arm configuration into the next.
+    wc.q_cmd[:] = 0.0
+    wc.data.qacc_warmstart[:] = 0.0
+    if cfg.socket_pose is not None:
+        wc.set_socket_pose(np.asarray(cfg.socket_pose, dtype=np.float64))
+    rcfg = RolloutConfig(controller=cfg.controller, c2f=replace(C2FParams(), **cfg.c2f), perturb=cfg.perturb,
+                         offset_cm=tuple(cfg.offset_cm), fixed_socket=cfg.socket_pose is not None)
+    s = InsertionRollout(wc, predictor, rcfg, seed=ts).run(on_tick=on_tick)
+    s["object"] = name
+    s["trial"] = trial
+    return s
+
+
+def object_row(spec: ObjectSpec, wc_cfg: WorkcellConfig, clearance_mm: float, res: list[dict]) -> dict:
+    """The table row of one object from its trial records."""
+    n = len(res)
+    return {"object": spec.name, "split": spec.split, "trials": n,
+            "successes": sum(r["success"] for r in res),
+            "within_1cm": sum(r["proximity_mm"] < 10.0 for r in res),
+            "within_5mm": sum(r["proximity_mm"] < 5.0 for r in res),
+            "mean_steps": round(sum(r["steps"] for r in res) / max(n, 1), 2),
+            "mean_sim_time_s": round(sum(r["sim_time_s"] for r in res) / max(n, 1), 2),
+            "clearance_mm": clearance_mm,
+            "camera": wc_cfg.camera()}
+
+
+def evaluate(specs: Iterable[ObjectSpec], predictor: Predictor | None, cfg: EvalConfig, *,
+             on_trial: TrialHook | None = None, on_tick: Callable | None = None,
+             cancel: threading.Event | None = None,
+             workcell: Callable[[ObjectSpec], Workcell] | None = None) -> tuple[list[dict], list[dict]]:
+    """Evaluate objects × cfg.trials in this process. Returns (rows, trial records).
+
+    workcell: builds the workcell of one object (default `make_workcell`; it is closed
+    after the object's trials); a tool that needs the workcell (e.g. a ground-truth
+    predictor) passes its own builder and keeps a reference.
+    on_tick: called with each controller `Tick` (live plots, recordings)."""
+    rows, trials = [], []
+    build = workcell or (lambda spec: make_workcell(spec, cfg, predictor))
+    for spec in specs:
+        wc = build(spec)
+        try:
+            res = []
+            for t in range(cfg.trials):
+                if cancel is not None and cancel.is_set():
+                    break
+                s = run_trial(wc, predictor, cfg, t, on_tick=on_tick)
+                res.append(s)
+                trials.append(s)
+                if on_trial is not None:
+                    on_trial(spec.name, t, s)
+            rows.append(object_row(spec, wc.cfg, wc.spec.socket.clearance_mm, res))
+        finally:
+            wc.close()
+        if cancel is not None and cancel.is_set():
+            break
+    return rows, trials
+
+
+def run_eval(specs, n_trials, *, controller, predictor, seed, perturb=False, offset_cm=(3.0, 6.0),
+             clearance_mm=None, distractors=None, on_trial=None, cancel=None, c2f_overrides=None,
+             socket_pose=None, scenes="per-object", workcell=None, on_tick=None):
+    """Keyword form of `evaluate` (the signature the callers have always used)."""
+    cfg = EvalConfig(trials=n_trials, controller=controller, seed=seed, scenes=scenes, perturb=perturb,
+                     offset_cm=tuple(offset_cm), clearance_mm=clearance_mm,
+                     distractors=tuple(distractors) if distractors is not None else None,
+                     socket_pose=tuple(float(x) for x in socket_pose) if socket_pose is not None else None,
+                     c2f=dict(c2f_overrides or {}))
+    return evaluate(specs, predictor, cfg, on_trial=on_trial, on_tick=on_tick, cancel=cancel, workcell=workcell)
+
+
+def markdown_table(rows: list[dict]) -> str:
+    out = ["| object | split | success | < 1 cm | < 5 mm | mean steps |", "|---|---|---|---|---|---|"]
+    for r in rows:
+        out.append(f"| {r['object']} | {r['split']} | {r['successes']}/{r['trials']} | {r['within_1cm']}/{r['trials']} "
+                   f"| {r['within_5mm']}/{r['trials']} | {r['mean_steps']} |")
+    tot = sum(r["successes"] for r in rows)
+    n = sum(r["trials"] for r in rows)
+    out.append(f"| **total** | | {tot}/{n} | | | |")
+    return "\n".join(out)

@@ -1,0 +1,247 @@
+"""`studio train`, `studio eval`, `studio finetune` and `studio collect rollouts`."""
+from __future__ import annotations
+
+import json
+import sys
+import time
+from pathlib import Path
+
+from studio.cli.common import (command_line, config_arg, die, expand, number, parse_range, progress_bar,
+                               resolve, write_json)
+
+
+def _default_checkpoint() -> Path:
+    from policy.checkpoint import DEFAULT_CHECKPOINT
+
+    return DEFAULT_CHECKPOINT
+
+
+def load_policy(path: str | None):
+    """(policy, meta, path) of a checkpoint (default: the shipped generalist), or a clear error."""
+    from policy.checkpoint import CheckpointError, load_checkpoint
+
+    p = Path(path) if path else _default_checkpoint()
+    try:
+        pol, meta = load_checkpoint(p)
+    except (CheckpointError, FileNotFoundError, ValueError) as e:
+        die(f"cannot load checkpoint {p}: {e}")
+    return pol, meta, p
+
+
+# ------------------------------------------------------------------ collect rollouts
+def cmd_collect_rollouts(a) -> int:
+    from policy.checkpoint import CheckpointError
+    from policy.rollout_data import build_rollout_dataset
+
+    ckpt = Path(a.checkpoint) if a.checkpoint else _default_checkpoint()
+    if not ckpt.exists():
+        die(f"checkpoint {ckpt} not found")
+    bar, cb = progress_bar(1, "rollouts")
+    try:
+        res = build_rollout_dataset(ckpt, a.objects.split(","), a.out, scenes_per_object=a.scenes,
+                                    samples_per_scene=a.samples, seed=a.seed, max_iters=a.max_iters,
+                                    progress=cb)
+    except (ValueError, NotADirectoryError, CheckpointError) as e:
+        die(str(e))
+    finally:
+        bar.close()
+    print(json.dumps(res))
+    return 0 if not res["failures"] else 1
+
+
+# -------------------------------------------------------------------------- train
+def cmd_train(a) -> int:
+    from data.dataset import training_dataset
+    from policy.augment import AugmentConfig
+    from policy.model import PolicyConfig
+    from policy.train import TrainConfig, train
+
+    kinds = a.kinds.split(",") if a.kinds else None
+    try:
+        ds, base = training_dataset(a.data, kinds, a.fraction, a.seed)
+    except ValueError as e:
+        die(str(e))
+    if a.preload:
+        base.preload(progress=True)
+    pcfg = None
+    if a.init is None:
+        pcfg = PolicyConfig(head=a.head, width=a.width, image_size=a.image_size, pool=a.pool,
+                            augment=AugmentConfig(color=not a.no_color_aug, shift_px=a.shift_px))
+    tcfg = TrainConfig(steps=a.steps, batch=a.batch, lr=a.lr, device=a.device, seed=a.seed,
+                       ckpt_every=a.ckpt_every, val_every=a.val_every, ship_fp16=a.ship_fp16,
+                       max_wall_s=a.max_wall_s, renormalize=False, threads=a.threads,
+                       yaw_weight=a.yaw_weight, mask_round_yaw=not a.keep_round_yaw)
+    try:
+        summary = train(tcfg, pcfg, ds, a.out, init_ckpt=a.init)
+    except (ValueError, RuntimeError) as e:
+        die(str(e))
+    print(json.dumps({k: v for k, v in summary.items() if k != "val_history"}, default=str))
+    return 0
+
+
+# --------------------------------------------------------------------------- eval
+def cmd_eval(a) -> int:
+    from policy.evaluate import EvalConfig, evaluate, markdown_table
+    from policy.rollout import PolicyPredictor
+
+    specs = expand(a.objects)
+    if a.clearance_mm is not None:
+        number(a.clearance_mm, "--clearance-mm", 0.01, 5.0)
+    offset = parse_range(a.offset_cm, "--offset-cm")
+    dist = tuple(int(x) for x in parse_range(a.distractors, "--distractors")) if a.distractors else None
+    try:
+        cfg = EvalConfig(trials=a.trials, controller=a.controller, seed=a.seed, scenes=a.scenes, perturb=a.perturb,
+                         offset_cm=offset, clearance_mm=a.clearance_mm, distractors=dist)
+    except ValueError as e:
+        die(str(e))
+    predictor, ckpt = None, None
+    if a.controller != "oracle":
+        pol, meta, ckpt = load_policy(a.checkpoint)
+        predictor = PolicyPredictor(pol, n_samples=a.samples, ddim_steps=a.ddim_steps, seed=a.seed)
+    t0 = time.time()
+
+    def on_trial(name, t, s):
+        print(f"{name} trial {t}: {'success' if s['success'] else 'fail'} in {s['steps']} steps, "
+              f"proximity {s['proximity_mm']:.1f} mm", file=sys.stderr, flush=True)
+
+    rows, trials = evaluate(specs, predictor, cfg, on_trial=on_trial)
+    out = {"objects": rows, "config": {
+        "checkpoint": str(ckpt) if ckpt else None, "controller": a.controller, "trials": a.trials,
+        "seed": a.seed, "scenes": a.scenes, "perturb": a.perturb, "offset_cm": list(offset),
+        "clearance_mm": a.clearance_mm, "distractors": list(dist) if dist else None, "ddim_steps": a.ddim_steps,
+        "n_samples": a.samples, "command": command_line(), "wall_s": round(time.time() - t0, 1)},
+        "trials": trials}
+    print(markdown_table(rows))
+    if a.json:
+        write_json(a.json, out)
+    return 0
+
+
+# ----------------------------------------------------------------------- finetune
+def cmd_finetune(a) -> int:
+    from policy.finetune import FinetuneConfig, finetune
+
+    spec = resolve(a.object)
+    init = Path(a.init) if a.init else _default_checkpoint()
+    if not init.exists():
+        die(f"init checkpoint {init} not found")
+    number(a.sim_minutes, "--sim-minutes", 0.05, 600.0)
+    number(a.lr, "--lr", 1e-7, 1.0)
+    work = Path(a.work_dir or (Path(a.out).parent / f"finetune_{spec.name}"))
+    try:
+        cfg = FinetuneConfig(steps=a.steps, lr=a.lr, eval_trials=a.eval_trials, seed=a.seed, device=a.device,
+                             sim_minutes=a.sim_minutes, skip_before=a.skip_before, yaw_weight=a.yaw_weight,
+                             rollout_fraction=a.rollout_fraction, rollout_rounds=a.rollout_rounds)
+    except ValueError as e:
+        die(f"finetune: {e}")
+    last = {"stage": None}
+
+    def prog(stage, done, total, info):
+        if stage != last["stage"]:
+            last["stage"] = stage
+            print(f"finetune: stage {stage}", file=sys.stderr, flush=True)
+        if stage in ("eval_before", "eval_after") and info:
+            print(f"  {stage} trial {done}/{total}: {'success' if info.get('success') else 'fail'}",
+                  file=sys.stderr, flush=True)
+
+    res = finetune(spec, init, a.out, work, cfg, progress=prog)
+    b, f = res["before"], res["after"]
+    print(f"| object | zero-shot | fine-tuned |\n|---|---|---|\n| {spec.name} | "
+          f"{(str(b['successes']) + '/' + str(b['trials'])) if b else 'skipped'} | {f['successes']}/{f['trials']} |")
+    print("stage wall times (s): " + ", ".join(f"{k} {v}" for k, v in res["stage_wall_s"].items()))
+    if a.json:
+        write_json(a.json, res)
+    print(json.dumps({"object": spec.name, "before": b and b["successes"], "after": f["successes"],
+                      "trials": f["trials"], "stage_wall_s": res["stage_wall_s"]}))
+    return 0
+
+
+def register(sub, groups) -> None:
+    from policy.checkpoint import DEFAULT_CHECKPOINT
+    from policy.evaluate import SCENE_MODES, EvalConfig
+    from policy.finetune import FinetuneConfig
+    from policy.model import PolicyConfig
+    from policy.rollout import CONTROLLERS
+    from policy.train import TrainConfig
+
+    shipped = DEFAULT_CHECKPOINT.relative_to(DEFAULT_CHECKPOINT.parents[1])
+    devices = ["auto", "cpu", "cuda"]
+
+    s = sub.add_parser("finetune", help="register goal, collect ~4 sim minutes, fine-tune, evaluate")
+    s.add_argument("--object", required=True)
+    s.add_argument("--init", default=None, help=f"default: {shipped}")
+    s.add_argument("--out", required=True)
+    s.add_argument("--work-dir", default=None)
+    config_arg(s, FinetuneConfig, "steps")
+    config_arg(s, FinetuneConfig, "lr")
+    config_arg(s, FinetuneConfig, "eval_trials", "evaluation trials before and after", flag="--trials")
+    config_arg(s, FinetuneConfig, "sim_minutes", "simulated minutes of targeted data at 15 Hz")
+    config_arg(s, FinetuneConfig, "rollout_fraction",
+               "share of the data taken from the policy's own attempts (0 = sweep + wiggle only)")
+    config_arg(s, FinetuneConfig, "rollout_rounds",
+               "DAgger rounds: each collects rollouts with the last round's model, then trains")
+    config_arg(s, FinetuneConfig, "yaw_weight", "weight of the Δψ loss term")
+    config_arg(s, FinetuneConfig, "skip_before", "skip the zero-shot evaluation before fine-tuning")
+    config_arg(s, FinetuneConfig, "seed")
+    config_arg(s, FinetuneConfig, "device", choices=devices)
+    s.add_argument("--json", default=None)
+    s.set_defaults(fn=cmd_finetune)
+
+    col = groups.get("collect", "collect labelled episodes")
+    s = col.add_parser("rollouts", help="the policy's own c2f attempts, labelled from the registered goal "
+                                        "(resumable)")
+    s.add_argument("--checkpoint", default=None, help=f"default: {shipped}")
+    s.add_argument("--objects", default="train", help="names/paths, or 'train' / 'heldout'")
+    s.add_argument("--scenes", type=int, default=2, help="randomised scenes (socket poses) per object")
+    s.add_argument("--samples", type=int, default=300, help="frames per scene (15 Hz of simulated time)")
+    s.add_argument("--max-iters", type=int, default=20, help="controller iterations per attempt")
+    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--out", required=True)
+    s.set_defaults(fn=cmd_collect_rollouts)
+
+    s = sub.add_parser("train", help="train (or fine-tune with --init) the Δp policy")
+    s.add_argument("--data", nargs="+", required=True)
+    s.add_argument("--out", required=True, help="checkpoint path (.safetensors + .json sidecar)")
+    s.add_argument("--init", default=None, help="fine-tune from this checkpoint")
+    for name in ("steps", "batch", "lr", "seed"):
+        config_arg(s, TrainConfig, name)
+    config_arg(s, TrainConfig, "device", choices=devices)
+    config_arg(s, PolicyConfig, "head", choices=["diffusion", "mse"])
+    s.add_argument("--width", type=int, default=32, help="ResNet18 base width (64 = standard; default 32)")
+    config_arg(s, PolicyConfig, "pool", "encoder output: the flattened 3x3 map (spatial) or a global average",
+               choices=["spatial", "avg"])
+    config_arg(s, PolicyConfig, "image_size")
+    s.add_argument("--no-color-aug", action="store_true")
+    config_arg(s, TrainConfig, "yaw_weight", "weight of the Δψ loss term relative to x, y, z")
+    s.add_argument("--keep-round-yaw", action="store_true",
+                   help="train on the Δψ label (0) of round pairs too (default: that term is dropped)")
+    s.add_argument("--shift-px", type=int, default=2)
+    s.add_argument("--kinds", default=None, help="only these episode kinds, e.g. sweep")
+    s.add_argument("--fraction", type=float, default=1.0, help="use this fraction of the episodes")
+    s.add_argument("--preload", action="store_true", help="decode all images into memory first")
+    config_arg(s, TrainConfig, "ckpt_every")
+    config_arg(s, TrainConfig, "val_every")
+    config_arg(s, TrainConfig, "max_wall_s", "stop (and save) after this long; 0 = no limit")
+    config_arg(s, TrainConfig, "ship_fp16", "ship fp16 weights", flag="--fp16")
+    config_arg(s, TrainConfig, "threads",
+               "torch CPU threads (0 = all cores; 1 when other work shares the cores: "
+               "oversubscribed OpenMP threads stall each other)")
+    s.set_defaults(fn=cmd_train)
+
+    s = sub.add_parser("eval", help="evaluate insertion (SPEC §7)")
+    s.add_argument("--checkpoint", default=None, help=f"default: {shipped}")
+    s.add_argument("--objects", required=True, help="heldout | train | NAME_OR_PATH[,...]")
+    config_arg(s, EvalConfig, "trials")
+    config_arg(s, EvalConfig, "controller", choices=list(CONTROLLERS))
+    config_arg(s, EvalConfig, "scenes", "per-object: each (object, trial) its own scene; paired: every "
+                                        "object the same scenes", choices=list(SCENE_MODES))
+    config_arg(s, EvalConfig, "perturb", "move socket and distractors once")
+    s.add_argument("--offset-cm", default="-".join(f"{x:g}" for x in EvalConfig.offset_cm),
+                   help="start offset from the goal, LO-HI cm")
+    config_arg(s, EvalConfig, "seed")
+    s.add_argument("--ddim-steps", type=int, default=None)
+    s.add_argument("--samples", type=int, default=None, help="diffusion samples per tick")
+    config_arg(s, EvalConfig, "clearance_mm", type=float)
+    s.add_argument("--distractors", default=None, help="LO-HI distractor count")
+    s.add_argument("--json", default=None)
+    s.set_defaults(fn=cmd_eval)
