@@ -96,7 +96,7 @@ class Collector:
             T_world_socket=[float(x) for x in self.wc.socket_pose], seed=int(self.seed),
             hz=float(self.cfg.hz), image_size=(self.size, self.size),
             config={"workcell": self.wc.cfg.to_dict(), "collect": asdict(self.cfg),
-                    "goal": self.goal.to_dict()},
+                    "goal": self.goal.to_dict(), "scene": dict(self.wc.scene_extras)},
             tags=list(self.cfg.tags))
         name = f"{spec.name}_{self.kind}_s{self.seed}_{self._ep_index:04d}.mcap"
         self._ep_index += 1

@@ -62,8 +62,25 @@ class WorkcellConfig:
     distractors: tuple[int, int] = (3, 8)
     clearance_mm: float | None = None    # override the object's clearance (experiments)
     randomize_appearance: bool = True
+    # Training-only randomisation (0 / "file" keep evaluation scenes as they were):
+    # "file": plug and housing keep their object file's colours (a user's object looks like
+    # itself); "random": both drawn over the whole hue range per scene, with a random
+    # housing texture tint, so a policy cannot key on one object's colour.
+    object_colors: str = "file"
+    # Per-scene jitter of each wrist camera's mount (uniform within ± mm, and a rotation of
+    # up to deg about a random axis): a real camera's mount is never exactly where the CAD
+    # puts it. Recorded with every episode (Workcell.scene_extras).
+    cam_jitter_mm: float = 0.0
+    cam_jitter_deg: float = 0.0
     socket_x: tuple[float, float] = (0.45, 0.65)
     socket_y: tuple[float, float] = (-0.15, 0.15)
+
+    def __post_init__(self):
+        if self.object_colors not in ("file", "random"):
+            raise ValueError(f"object_colors must be 'file' or 'random', got {self.object_colors!r}")
+        if not (0.0 <= self.cam_jitter_mm <= 10.0 and 0.0 <= self.cam_jitter_deg <= 10.0):
+            raise ValueError(f"cam_jitter_mm and cam_jitter_deg must be within 0..10, got "
+                             f"{self.cam_jitter_mm} and {self.cam_jitter_deg}")
 
     def to_dict(self) -> dict:
         return asdict(self)

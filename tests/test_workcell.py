@@ -221,3 +221,28 @@ def test_randomisation_is_seeded():
     assert np.array_equal(a.render()[0], b.render()[0])
     ic = b.randomize(np.random.default_rng(6))
     assert ic["socket_pose"] != ia["socket_pose"]
+
+
+def test_training_randomisation_jitters_cameras_and_colours_and_leaves_defaults_alone():
+    spec = resolve_object("rectangle")
+    plain = Workcell(spec, WorkcellConfig(), seed=0)
+    wide = Workcell(spec, WorkcellConfig(object_colors="random", cam_jitter_mm=1.0, cam_jitter_deg=1.0), seed=0)
+    a = plain.randomize(np.random.default_rng(3))
+    b = wide.randomize(np.random.default_rng(3))
+    # The defaults draw nothing more: the scene is the one every earlier table used.
+    assert plain.scene_extras == {} and "camera_jitter" not in a
+    assert np.allclose(plain.model.cam_pos, plain._base["cam_pos"])
+    assert a["socket_pose"] == b["socket_pose"]
+    jit = b["camera_jitter"]
+    for name, c in zip(("wrist_a", "wrist_b"), wide._cam_ids):
+        d_mm = (wide.model.cam_pos[c] - wide._base["cam_pos"][c]) * 1000
+        assert np.allclose(d_mm, jit[name]["dpos_mm"], atol=1e-3) and np.all(np.abs(d_mm) <= 1.0)
+        dot = abs(float(np.dot(wide.model.cam_quat[c], wide._base["cam_quat"][c])))
+        assert math.degrees(2 * math.acos(min(1.0, dot))) == pytest.approx(jit[name]["rot_deg"], abs=1e-2)
+        assert jit[name]["rot_deg"] <= 1.0
+    plug_rgb = wide.model.geom_rgba[wide.ids.plug_geoms[0], :3]
+    assert np.allclose(plug_rgb, b["object_colors"]["plug_rgb"], atol=1e-3)
+    with pytest.raises(ValueError, match="object_colors"):
+        WorkcellConfig(object_colors="rainbow")
+    plain.close()
+    wide.close()
