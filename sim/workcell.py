@@ -272,9 +272,47 @@ class Workcell:
 
     def _base_appearance(self) -> None:
         m = self.model
+        self._cam_ids = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_CAMERA, c) for c in CAMERA_NAMES]
         self._base = {"light_diffuse": m.light_diffuse.copy(), "light_pos": m.light_pos.copy(),
                       "light_dir": m.light_dir.copy(), "mat_rgba": m.mat_rgba.copy(),
-                      "geom_rgba": m.geom_rgba.copy()}
+                      "geom_rgba": m.geom_rgba.copy(), "cam_pos": m.cam_pos.copy(),
+                      "cam_quat": m.cam_quat.copy()}
+        self.scene_extras: dict = {}     # per-scene draws beyond the socket (camera jitter, colours)
+
+    def jitter_cameras(self, rng: np.random.Generator) -> dict:
+        """Move each wrist camera's mount by up to cfg.cam_jitter_mm (each axis) and turn
+        it by up to cfg.cam_jitter_deg about a random axis, from its nominal pose (hand
+        frame). Returns the offsets drawn (mm, deg), per camera."""
+        m, b, cfg = self.model, self._base, self.cfg
+        out = {}
+        for name, c in zip(CAMERA_NAMES, self._cam_ids):
+            dp = rng.uniform(-1.0, 1.0, size=3) * cfg.cam_jitter_mm / 1000.0
+            axis = rng.normal(size=3)
+            axis /= max(np.linalg.norm(axis), 1e-12)
+            ang = math.radians(cfg.cam_jitter_deg) * rng.uniform(0.0, 1.0)
+            dq = np.array([math.cos(ang / 2), *(math.sin(ang / 2) * axis)])
+            q = np.zeros(4)
+            mujoco.mju_mulQuat(q, dq, b["cam_quat"][c])
+            m.cam_pos[c] = b["cam_pos"][c] + dp
+            m.cam_quat[c] = q / np.linalg.norm(q)
+            out[name] = {"dpos_mm": (dp * 1000).round(3).tolist(), "rot_deg": round(math.degrees(ang), 3),
+                         "axis": axis.round(4).tolist()}
+        return out
+
+    def randomize_object_colors(self, rng: np.random.Generator) -> dict:
+        """Plug and housing colours over the whole hue range, with a random saturation
+        and value (training only: cfg.object_colors == "random")."""
+        import colorsys
+
+        m = self.model
+        out = {}
+        for key, geoms in (("plug_rgb", self.ids.plug_geoms), ("housing_rgb", self.ids.socket_geoms)):
+            h, sat, val = rng.uniform(0, 1), rng.uniform(0.0, 1.0), rng.uniform(0.12, 0.95)
+            rgb = colorsys.hsv_to_rgb(h, sat, val)
+            for g in geoms:
+                m.geom_rgba[g, :3] = rgb
+            out[key] = [round(x, 3) for x in rgb]
+        return out
 
     def randomize_appearance(self, rng: np.random.Generator) -> dict:
         """Table colour/texture tint, light intensities and directions, distractor colours.
@@ -310,6 +348,14 @@ class Workcell:
         info["n_distractors"] = self.shuffle_distractors(rng)
         if self.cfg.randomize_appearance:
             info.update(self.randomize_appearance(rng))
+        # Drawn last and only when enabled, so scenes without them keep their random stream.
+        extras = {}
+        if self.cfg.object_colors == "random":
+            extras["object_colors"] = self.randomize_object_colors(rng)
+        if self.cfg.cam_jitter_mm > 0 or self.cfg.cam_jitter_deg > 0:
+            extras["camera_jitter"] = self.jitter_cameras(rng)
+        self.scene_extras = extras
+        info.update(extras)
         return info
 
     # ----------------------------------------------------------------------- motion
