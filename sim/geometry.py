@@ -26,15 +26,37 @@ from shapely import affinity
 from shapely.geometry import MultiPolygon, Point, Polygon, box
 from shapely.ops import unary_union
 
-from sim.errors import ObjectFileError
+from sim.errors import MIN_FEATURE_MM, ObjectFileError
 
 CIRCLE_SEGMENTS = 48          # polygon sides for a circle: 0.01 mm error at r = 5 mm
 MM = 1e-3
+#: Outlines with more vertices than this are simplified (Douglas-Peucker, topology kept)
+#: at SIMPLIFY_MM, far below any clearance the arm can insert into: a CAD export's
+#: finely sampled arcs lose their redundant points, real features stay.
+SIMPLIFY_ABOVE_VERTICES = 128
+SIMPLIFY_MM = 0.01
+#: Most outline vertices (after simplification) an object may have. Each becomes a plug
+#: piece edge and about two socket wall pieces; at this limit a model builds in about a
+#: second (docs/OBJECTS.md).
+MAX_OUTLINE_VERTICES = 400
 
 
 # ------------------------------------------------------------------- profile polygons
 def profile_polygon(profile) -> Polygon:
-    """Cross-section polygon (mm) of a `sim.objects.Profile`, placed by center/angle."""
+    """Cross-section polygon (mm) of a `sim.objects.Profile`, placed by center/angle.
+
+    Outlines of more than SIMPLIFY_ABOVE_VERTICES vertices come back simplified at
+    SIMPLIFY_MM (the library's and most hand-written files are far below it, unchanged).
+    """
+    g = _raw_polygon(profile)
+    if isinstance(g, Polygon) and g.is_valid and len(g.exterior.coords) - 1 > SIMPLIFY_ABOVE_VERTICES:
+        s = g.simplify(SIMPLIFY_MM, preserve_topology=True)
+        if isinstance(s, Polygon) and s.is_valid and not s.is_empty:
+            g = s
+    return g
+
+
+def _raw_polygon(profile) -> Polygon:
     k, p = profile.kind, profile.params
     if k == "rect":
         w, h, r = p["w_mm"], p["h_mm"], p.get("corner_mm", 0.0)
@@ -48,7 +70,7 @@ def profile_polygon(profile) -> Polygon:
     elif k == "polygon":
         g = Polygon(p["points_mm"])
     elif k == "union":
-        g = unary_union([profile_polygon(c) for c in profile.parts])
+        g = unary_union([_raw_polygon(c) for c in profile.parts])
     else:  # pragma: no cover - validated earlier
         raise ValueError(f"unknown profile kind {k!r}")
     if profile.angle_deg:
@@ -77,9 +99,25 @@ def validate_geometry(spec) -> None:
                               f"(got {len(getattr(g, 'geoms', []))} separate pieces)")
     if len(g.interiors):
         raise ObjectFileError(f"{where}: the profile must have no holes")
-    if not g.contains(Point(0, 0)) and g.exterior.distance(Point(0, 0)) > 0:
-        raise ObjectFileError(f"{where}: the plug axis (0, 0) must lie inside the profile "
-                              f"(center_mm moves parts relative to it)")
+    # The plug axis (0, 0) may lie outside the material (SPEC §3: an L held at its notch):
+    # the TCP is a frame on the gripper, and success is judged against the seated pose.
+    n_vert = len(g.exterior.coords) - 1
+    if n_vert > MAX_OUTLINE_VERTICES:
+        raise ObjectFileError(
+            f"{where}: the outline has {n_vert} vertices (after simplifying at {SIMPLIFY_MM} mm); "
+            f"at most {MAX_OUTLINE_VERTICES} are supported, because each becomes collision "
+            f"geometry. Simplify the outline (e.g. shapely's simplify with a tolerance well "
+            f"below clearance_mm) or drop detail finer than the clearance")
+    # Thinness: what survives an opening (erode, then grow back) by half the minimum
+    # feature is the part at least MIN_FEATURE_MM thick; most of the plug must be.
+    half = MIN_FEATURE_MM / 2
+    thick = g.buffer(-half).buffer(half)
+    if thick.area < 0.5 * g.area:
+        width = 2.0 * shapely.maximum_inscribed_circle(g, tolerance=0.002).length
+        raise ObjectFileError(
+            f"{where}: the profile is too thin: {100 * (1 - thick.area / g.area):.0f} % of its "
+            f"area is narrower than {MIN_FEATURE_MM} mm (at its widest {width:.3g} mm across); "
+            f"plug features must exceed {MIN_FEATURE_MM} mm, as rect w_mm/h_mm and circle d_mm must")
     minx, miny, maxx, maxy = g.bounds
     ox, oy, _ = spec.socket.outer_mm
     hole = hole_polygon(spec)
@@ -103,6 +141,18 @@ def validate_geometry(spec) -> None:
                     f"{a:g} deg rotation about the plug axis ({100 * diff / g.area:.1f} % of its area)")
 
 
+def plug_anchor_mm(spec) -> tuple[float, float]:
+    """(2,) a point of the plug's material (mm, plug frame) that lies inside the hole when,
+    and only when, the plug is over it: the plug axis (0, 0) when it lies inside the
+    material (every library object), else the centre of the profile's largest inscribed
+    circle. Success tests this point, carried by the plug's pose, against the hole."""
+    g = profile_polygon(spec.plug.profile)
+    if g.buffer(-0.05).contains(Point(0, 0)):
+        return (0.0, 0.0)
+    c = shapely.maximum_inscribed_circle(g, tolerance=0.01).coords[0]
+    return (float(c[0]), float(c[1]))
+
+
 def hole_polygon(spec) -> Polygon:
     """The socket hole (mm, socket frame): the plug profile grown by the clearance."""
     g = profile_polygon(spec.plug.profile)
@@ -118,8 +168,57 @@ def _is_convex(poly: Polygon, tol: float = 1e-6) -> bool:
     return poly.convex_hull.area - poly.area <= tol * max(1.0, poly.area)
 
 
+def _cross(o, a, b) -> float:
+    return (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
+
+
+def _hertel_mehlhorn(tris: list[list[tuple[float, float]]]) -> list[list[tuple[float, float]]]:
+    """Merge CCW triangles sharing edges into convex pieces (Hertel-Mehlhorn).
+
+    A shared edge (a diagonal) is removed when the two pieces' union stays convex, which
+    only needs the turn at its two ends checked. Diagonals are tried longest first, so
+    the big pieces form first. Work is O(diagonals x piece size), not O(pieces^2) shapely
+    operations: a 160-vertex outline decomposes in milliseconds, not seconds.
+    """
+    pieces: dict[int, list] = {i: list(t) for i, t in enumerate(tris)}
+    edge_owner: dict[tuple, int] = {}          # directed edge (a, b) -> piece holding it
+    for i, t in pieces.items():
+        for k in range(3):
+            edge_owner[(t[k], t[(k + 1) % 3])] = i
+    diagonals = {}
+    for (a, b) in edge_owner:
+        if (b, a) in edge_owner and (b, a) not in diagonals:
+            diagonals[(a, b)] = math.dist(a, b)
+    tol = 1e-12
+    for (a, b) in sorted(diagonals, key=lambda e: -diagonals[e]):
+        i, j = edge_owner.get((a, b)), edge_owner.get((b, a))
+        if i is None or j is None or i == j:
+            continue
+        P, Q = pieces[i], pieces[j]
+        ia = P.index(a)
+        Pr = P[ia + 1:] + P[:ia + 1]            # starts at b, ends at a
+        jb = Q.index(b)
+        Qr = Q[jb + 1:] + Q[:jb + 1]            # starts at a, ends at b
+        if Pr[0] != b or Qr[0] != a:            # the edge is not consecutive: no merge
+            continue
+        merged = Pr + Qr[1:-1]
+        # Turns at a (P's last-but-one -> a -> Q's first interior) and b.
+        if _cross(Pr[-2], a, Qr[1]) < -tol * max(1.0, math.dist(Pr[-2], Qr[1]) ** 2):
+            continue
+        if _cross(Qr[-2], b, Pr[1]) < -tol * max(1.0, math.dist(Qr[-2], Pr[1]) ** 2):
+            continue
+        pieces[i] = merged
+        del pieces[j]
+        del edge_owner[(a, b)], edge_owner[(b, a)]
+        for k in range(len(Q)):
+            e = (Q[k], Q[(k + 1) % len(Q)])
+            if edge_owner.get(e) == j:
+                edge_owner[e] = i
+    return list(pieces.values())
+
+
 def convex_decompose(poly: Polygon | MultiPolygon) -> list[Polygon]:
-    """Convex pieces whose union is `poly` (constrained Delaunay + greedy merging)."""
+    """Convex pieces whose union is `poly` (constrained Delaunay + Hertel-Mehlhorn merging)."""
     polys = list(poly.geoms) if isinstance(poly, MultiPolygon) else [poly]
     out: list[Polygon] = []
     for pg in polys:
@@ -128,28 +227,18 @@ def convex_decompose(poly: Polygon | MultiPolygon) -> list[Polygon]:
         if len(pg.interiors) == 0 and _is_convex(pg):
             out.append(_orient_ccw(pg))
             continue
-        tris = [t for t in shapely.constrained_delaunay_triangles(pg).geoms if t.area > 1e-10]
-        pieces = list(tris)
-        merged = True
-        while merged:
-            merged = False
-            # Try to merge the largest pieces first: fewer, bigger convex pieces.
-            pieces.sort(key=lambda q: -q.area)
-            for i in range(len(pieces)):
-                for j in range(i + 1, len(pieces)):
-                    a, b = pieces[i], pieces[j]
-                    inter = a.boundary.intersection(b.boundary)
-                    if inter.length < 1e-6:
-                        continue
-                    u = unary_union([a, b])
-                    if isinstance(u, Polygon) and _is_convex(u):
-                        pieces[i] = u.simplify(1e-7)
-                        del pieces[j]
-                        merged = True
-                        break
-                if merged:
-                    break
-        out.extend(_orient_ccw(q) for q in pieces)
+        tris = []
+        for t in shapely.constrained_delaunay_triangles(pg).geoms:
+            if t.area <= 1e-10:
+                continue
+            c = [tuple(xy) for xy in np.asarray(_orient_ccw(t).exterior.coords)[:-1]]
+            tris.append(c)
+        for piece in _hertel_mehlhorn(tris):
+            q = Polygon(piece)
+            if q.is_valid and q.area > 1e-10:
+                out.append(_orient_ccw(q.simplify(1e-7)))
+            else:  # a degenerate merge (should not happen): fall back to its hull
+                out.append(_orient_ccw(q.convex_hull))
     return out
 
 

@@ -16,17 +16,25 @@ from typing import Any
 
 # Re-exported: callers catch sim.objects.ObjectFileError. It lives below sim.geometry and
 # this module so that neither imports the other for it.
-from sim.errors import ObjectFileError  # noqa: F401
+from sim.errors import MIN_FEATURE_MM, ObjectFileError  # noqa: F401
 
 LIBRARY_DIR = Path(__file__).parent / "library"
 SPLITS = ("train", "heldout")
-NAME_RE = re.compile(r"^[a-z0-9][a-z0-9-]*$")
+#: Object names; matched with fullmatch (a `$` anchor would let "evil\n" through).
+NAME_RE = re.compile(r"[a-z0-9][a-z0-9-]*")
 PROFILE_KINDS = ("rect", "circle", "polygon", "union")
 #: How much of the plug the fingers hold (mm); the rest protrudes below the fingertips.
 GRIP_MM = 10.0
 #: Minimum free plug length below the fingertips beyond the socket depth (mm), so the
 #: fingers never touch the socket top when the plug is fully inserted.
 FINGER_CLEARANCE_MM = 4.0
+#: Bounds on the work one file can cause (each outline vertex becomes collision geometry;
+#: the socket walls and the convex decomposition grow with it). More points than this in
+#: one `points_mm` are refused before any geometry is built; the outline's limit after
+#: simplification is `sim.geometry.MAX_OUTLINE_VERTICES`.
+MAX_POLYGON_POINTS = 2000
+MAX_UNION_PARTS = 16
+MAX_FILE_BYTES = 1_000_000
 
 
 @dataclass(frozen=True)
@@ -133,14 +141,14 @@ def _profile(tbl: Any, where: str, depth: int = 0) -> Profile:
     params: dict[str, Any] = {}
     parts: tuple[Profile, ...] = ()
     if kind == "rect":
-        params["w_mm"] = _num(tbl, "w_mm", where, lo=0.5, hi=200, lo_open=True)
-        params["h_mm"] = _num(tbl, "h_mm", where, lo=0.5, hi=200, lo_open=True)
+        params["w_mm"] = _num(tbl, "w_mm", where, lo=MIN_FEATURE_MM, hi=200, lo_open=True)
+        params["h_mm"] = _num(tbl, "h_mm", where, lo=MIN_FEATURE_MM, hi=200, lo_open=True)
         params["corner_mm"] = _num(tbl, "corner_mm", where, required=False, default=0.0, lo=0.0)
         if params["corner_mm"] * 2 > min(params["w_mm"], params["h_mm"]):
             raise _err(where, "field 'corner_mm' exceeds half the smaller side")
         known |= {"w_mm", "h_mm", "corner_mm"}
     elif kind == "circle":
-        params["d_mm"] = _num(tbl, "d_mm", where, lo=0.5, hi=200, lo_open=True)
+        params["d_mm"] = _num(tbl, "d_mm", where, lo=MIN_FEATURE_MM, hi=200, lo_open=True)
         known |= {"d_mm"}
     elif kind == "polygon":
         pts = tbl.get("points_mm")
@@ -148,6 +156,10 @@ def _profile(tbl: Any, where: str, depth: int = 0) -> Profile:
             raise _err(where, "missing required field 'points_mm'")
         if not isinstance(pts, list) or len(pts) < 3:
             raise _err(where, "field 'points_mm' must be a list of at least 3 [x, y] points")
+        if len(pts) > MAX_POLYGON_POINTS:
+            raise _err(where, f"field 'points_mm' has {len(pts)} points; at most "
+                              f"{MAX_POLYGON_POINTS} are read (each becomes collision geometry: "
+                              f"simplify the outline)")
         clean = []
         for i, pt in enumerate(pts):
             if (not isinstance(pt, list) or len(pt) != 2
@@ -163,6 +175,8 @@ def _profile(tbl: Any, where: str, depth: int = 0) -> Profile:
             raise _err(where, "missing required field 'parts'")
         if not isinstance(raw, list) or not raw:
             raise _err(where, "field 'parts' must be a non-empty list of profiles")
+        if len(raw) > MAX_UNION_PARTS:
+            raise _err(where, f"field 'parts' has {len(raw)} profiles; at most {MAX_UNION_PARTS}")
         parts = tuple(_profile(p, f"{where}.parts[{i}]", depth + 1) for i, p in enumerate(raw))
         known |= {"parts"}
     extra = set(tbl) - known
@@ -173,16 +187,24 @@ def _profile(tbl: Any, where: str, depth: int = 0) -> Profile:
 
 def parse_object(text: str, *, path: str = "<string>", split: str = "user") -> ObjectSpec:
     """Parse and validate object-file text. Raises ObjectFileError naming the bad field."""
+    if not isinstance(text, str):
+        raise ObjectFileError(f"{path}: object file text must be a string, got {type(text).__name__}")
+    if len(text) > MAX_FILE_BYTES:
+        raise ObjectFileError(f"{path}: {len(text)} characters; an object file may hold at most "
+                              f"{MAX_FILE_BYTES}")
     try:
         doc = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
         raise ObjectFileError(f"{path}: not valid TOML: {e}") from None
+    except RecursionError:
+        # tomllib parses nested arrays and inline tables recursively.
+        raise ObjectFileError(f"{path}: not valid TOML: arrays or tables nested too deeply") from None
     top = path
     for key in ("name", "category", "symmetry", "plug", "socket"):
         if key not in doc:
             raise _err(top, f"missing required field '{key}'")
     name = doc["name"]
-    if not isinstance(name, str) or not NAME_RE.match(name) or len(name) > 64:
+    if not isinstance(name, str) or not NAME_RE.fullmatch(name) or len(name) > 64:
         raise _err(top, f"field 'name' must match [a-z0-9-] (max 64 chars), got {name!r}")
     category = doc["category"]
     if not isinstance(category, str) or not category.strip():

@@ -15,7 +15,7 @@ import mujoco
 import numpy as np
 
 from sim import panda
-from sim.geometry import hole_polygon
+from sim.geometry import hole_polygon, plug_anchor_mm
 from sim.kinematics import PandaKinematics
 from sim.objects import ObjectSpec
 from sim.pose import wrap_angle
@@ -96,6 +96,9 @@ class Workcell:
         self.data = mujoco.MjData(self.model)
         self.kin = PandaKinematics(build_mjcf(spec, self.cfg, seed, arm_only=True))
         self.hole_mm = hole_polygon(self.spec)
+        # The point of the plug that success tests against the hole: the plug axis, or a
+        # point of the material when the axis lies outside it (SPEC §3, an L held at its notch).
+        self._anchor_mm = plug_anchor_mm(self.plug_spec)
         self.depth_m = self.spec.socket.depth_mm / 1000.0
         self.symmetry = self.spec.symmetry
         m = self.model
@@ -175,9 +178,17 @@ class Workcell:
         return float(math.hypot(p[0], p[1]) * 1000.0)
 
     def axis_in_hole(self) -> bool:
+        """Whether the plug is over the hole: its anchor (the plug axis, or a point of the
+        material where the axis lies outside it), carried by the plug's x, y, yaw in the
+        socket frame, lies inside the hole."""
         from shapely.geometry import Point
 
         p = self.tcp_in_socket() * 1000.0
+        ax, ay = self._anchor_mm
+        if ax or ay:
+            d = self.tcp_pose()[3] - self._socket_pose[3]
+            c, sn = math.cos(d), math.sin(d)
+            p = np.array([p[0] + c * ax - sn * ay, p[1] + sn * ax + c * ay])
         return bool(self.hole_mm.contains(Point(p[0], p[1])))
 
     def success(self) -> bool:

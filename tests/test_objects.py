@@ -91,3 +91,153 @@ def test_decomposition_is_exact(name):
     cover = unary_union([MultiPoint((v[:, :2] * 1000).tolist()).convex_hull for v in g.walls + g.fill])
     ox, oy, _ = o.socket.outer_mm
     assert abs(cover.union(hole).area - ox * oy) < 0.01 * ox * oy
+
+
+# ------------------------------------------------------ origin outside the material
+ELL_NOTCH = """name = "ell-notch"
+category = "example"
+symmetry = 1
+[plug]
+# An L held at its inner corner: the origin (plug axis) lies in the notch, outside the material.
+profile = { kind = "polygon", points_mm = [[-4.5,-4.5],[7.5,-4.5],[7.5,-1.5],[-1.5,-1.5],[-1.5,7.5],[-4.5,7.5]] }
+length_mm = 30
+rgba = [0.9, 0.55, 0.1, 1.0]
+[socket]
+clearance_mm = 0.5
+depth_mm = 12
+chamfer_mm = 1.0
+outer_mm = [40, 40, 20]
+rgba = [0.25, 0.25, 0.3, 1.0]
+"""
+
+
+def test_origin_outside_the_material_loads_and_inserts():
+    """SPEC §3: the plug axis need not lie in the material. Refused before ("the plug axis
+    (0, 0) must lie inside the profile"); now it loads, its socket walls stay out of the
+    hole, and the guided insertion seats it (success judged at the plug's material)."""
+    from shapely.geometry import Point
+
+    from sim.geometry import plug_anchor_mm
+    from sim.guided import guided_insertion
+    from sim.scene import WorkcellConfig
+    from sim.workcell import Workcell
+
+    o = parse_object(ELL_NOTCH, path="ell.toml")
+    prof = profile_polygon(o.plug.profile)
+    assert not prof.contains(Point(0, 0))
+    ax, ay = plug_anchor_mm(o)
+    assert prof.buffer(-1.0).contains(Point(ax, ay)), "the anchor is well inside the material"
+    g = socket_geometry(o)
+    hole = hole_polygon(o)
+    for v in g.walls + g.fill:
+        assert MultiPoint((v[:, :2] * 1000).tolist()).convex_hull.intersection(hole.buffer(-0.01)).area < 1e-2
+    wc = Workcell(o, WorkcellConfig(), seed=7)
+    try:
+        rng = np.random.default_rng(7)
+        wc.randomize(rng)
+        res = guided_insertion(wc, rng)
+        assert res.inserted and res.depth_mm > 0.8 * o.socket.depth_mm
+        assert res.axis_error_mm < 1.0
+        # Lifted out above the socket, the same plug is not inserted.
+        wc.teleport(wc.goal_true() + np.array([0.0, 0.0, 0.03, 0.0]))
+        assert not wc.success()
+    finally:
+        wc.close()
+
+
+# -------------------------------------------- hostile input (issue 17 items 1, 6, 9)
+def _star_toml(n: int, r_in=5.0, r_out=6.0) -> str:
+    import math
+    pts = ",".join(f"[{round((r_in if i % 2 else r_out) * math.cos(2 * math.pi * i / n), 3)},"
+                   f"{round((r_in if i % 2 else r_out) * math.sin(2 * math.pi * i / n), 3)}]" for i in range(n))
+    return BASE.replace(
+        'profile = { kind = "polygon", points_mm = [[6,0],[3,5.196],[-3,5.196],[-6,0],[-3,-5.196],[3,-5.196]] }',
+        f'profile = {{ kind = "polygon", points_mm = [{pts}] }}').replace("symmetry = 6", "symmetry = 1")
+
+
+def test_star_500_is_refused_quickly_with_the_limit_named():
+    """A 500-vertex star (1 mm spikes, nothing to simplify) used to be accepted and then
+    spend minutes building socket walls; now it is refused at load, naming the limit."""
+    import time
+
+    assert "symmetry = 1" in _star_toml(500)
+    t0 = time.monotonic()
+    with pytest.raises(ObjectFileError, match=r"outline has 500 vertices.*at most 400"):
+        parse_object(_star_toml(500), path="star.toml")
+    assert time.monotonic() - t0 < 2.0
+
+
+def test_outline_at_the_vertex_limit_builds_in_seconds():
+    """400 vertices, sharp spikes: loading, geometry and the compiled MuJoCo model stay in
+    seconds (the old pairwise convex merging took > 7 s at 160 vertices and minutes at 500)."""
+    import time
+
+    import mujoco
+
+    from sim.scene import WorkcellConfig, build_mjcf
+
+    t0 = time.monotonic()
+    o = parse_object(_star_toml(400), path="star400.toml")
+    mujoco.MjModel.from_xml_string(build_mjcf(o, WorkcellConfig()))
+    assert time.monotonic() - t0 < 8.0
+
+
+def test_fine_sampled_outline_is_simplified_not_refused():
+    """A CAD-style circle of 1500 points loads: simplified at 0.01 mm to far fewer vertices,
+    area unchanged."""
+    import math
+
+    from sim.geometry import MAX_OUTLINE_VERTICES
+
+    pts = ",".join(f"[{8 * math.cos(2 * math.pi * i / 1500):.5f},{8 * math.sin(2 * math.pi * i / 1500):.5f}]"
+                   for i in range(1500))
+    t = BASE.replace(
+        'profile = { kind = "polygon", points_mm = [[6,0],[3,5.196],[-3,5.196],[-6,0],[-3,-5.196],[3,-5.196]] }',
+        f'profile = {{ kind = "polygon", points_mm = [{pts}] }}').replace("symmetry = 6", "symmetry = 0")
+    o = parse_object(t)
+    g = profile_polygon(o.plug.profile)
+    assert len(g.exterior.coords) - 1 < MAX_OUTLINE_VERTICES
+    assert abs(g.area - math.pi * 64) < 0.01 * math.pi * 64
+
+
+def test_too_many_points_and_parts_are_refused():
+    pts = ",".join(f"[{i * 0.001},{(i % 2) * 0.001}]" for i in range(2500))
+    t = BASE.replace('points_mm = [[6,0],[3,5.196],[-3,5.196],[-6,0],[-3,-5.196],[3,-5.196]]',
+                     f'points_mm = [{pts}]')
+    with pytest.raises(ObjectFileError, match=r"'points_mm' has 2500 points; at most 2000"):
+        parse_object(t)
+    parts = ", ".join('{ kind = "circle", d_mm = 4 }' for _ in range(17))
+    t = BASE.replace('profile = { kind = "polygon", points_mm = [[6,0],[3,5.196],[-3,5.196],[-6,0],[-3,-5.196],[3,-5.196]] }',
+                     f'profile = {{ kind = "union", parts = [{parts}] }}')
+    with pytest.raises(ObjectFileError, match=r"'parts' has 17 profiles"):
+        parse_object(t)
+
+
+@pytest.mark.parametrize("name", ["evil\n", "evil\n\n", "ok-name\nx"])
+def test_name_with_newline_is_refused(name):
+    """`^...$` let "evil\\n" through ($ matches before a final newline)."""
+    import json
+    t = BASE.replace('name = "hex-12"', f"name = {json.dumps(name)}")
+    with pytest.raises(ObjectFileError, match="field 'name'"):
+        parse_object(t)
+
+
+def test_deeply_nested_toml_is_a_clear_error():
+    """tomllib recurses on nested arrays: a RecursionError traceback before."""
+    t = BASE.replace("length_mm = 30", "length_mm = " + "[" * 5000 + "]" * 5000)
+    with pytest.raises(ObjectFileError, match="nested too deeply"):
+        parse_object(t)
+
+
+@pytest.mark.parametrize("profile", [
+    '{ kind = "polygon", points_mm = [[0,0],[0.002,0],[0.002,0.002],[0,0.002]] }',
+    '{ kind = "polygon", points_mm = [[-5,-0.1],[5,-0.1],[5,0.1],[-5,0.1]] }',     # a 0.2 mm blade
+    '{ kind = "union", parts = [{ kind = "polygon", points_mm = [[-5,-0.2],[5,-0.2],[5,0.2],[-5,0.2]] }, '
+    '{ kind = "polygon", points_mm = [[-0.2,-5],[0.2,-5],[0.2,5],[-0.2,5]] }] }',
+])
+def test_polygon_plugs_below_the_feature_minimum_are_refused(profile):
+    """rect/circle need sides > 0.5 mm; a 0.002 mm polygon plug was accepted."""
+    t = BASE.replace('profile = { kind = "polygon", points_mm = [[6,0],[3,5.196],[-3,5.196],[-6,0],[-3,-5.196],[3,-5.196]] }',
+                     f"profile = {profile}").replace("symmetry = 6", "symmetry = 1")
+    with pytest.raises(ObjectFileError, match=r"too thin.*narrower than 0.5 mm.*must exceed 0.5 mm"):
+        parse_object(t)
