@@ -22,6 +22,7 @@ import numpy as np
 from data.collect import CollectConfig, collect_sweep, collect_wiggle
 from data.goal import register_auto
 from sim.files import atomic_write_json
+from sim.errors import ObjectFileError
 from sim.objects import ObjectSpec, library, resolve_object
 from sim.scene import WorkcellConfig
 from sim.workcell import Workcell
@@ -42,21 +43,35 @@ class Recipe:
     cam_offsamples: int = WorkcellConfig.cam_offsamples    # MSAA samples (0 = aliased)
     wiggle_rub_power: float = CollectConfig.wiggle_rub_power  # reach of the rubbing gestures
     wiggle_lift_to_move: bool = CollectConfig.wiggle_lift_to_move
+    # Training-only scene randomisation (WorkcellConfig's switches; the defaults keep the
+    # object files' colours and the nominal camera mounts).
+    object_colors: str = WorkcellConfig.object_colors
+    cam_jitter_mm: float = WorkcellConfig.cam_jitter_mm
+    cam_jitter_deg: float = WorkcellConfig.cam_jitter_deg
 
     def to_dict(self) -> dict:
         return asdict(self)
 
     def workcell_config(self) -> WorkcellConfig:
-        """The workcell every scene of this recipe is collected in (image size, cameras)."""
+        """The workcell every scene of this recipe is collected in (image size, cameras,
+        training randomisation)."""
         return WorkcellConfig(image_size=self.image_size, cam_fovy_deg=self.cam_fovy_deg,
-                              cam_offsamples=self.cam_offsamples)
+                              cam_offsamples=self.cam_offsamples, object_colors=self.object_colors,
+                              cam_jitter_mm=self.cam_jitter_mm, cam_jitter_deg=self.cam_jitter_deg)
 
 
 def expand_objects(names: list[str]) -> list[ObjectSpec]:
+    """Names, object file paths, folders of object files (every *.toml, sorted) and the
+    library's "train" / "heldout" -> [ObjectSpec]."""
     out: list[ObjectSpec] = []
     for n in names:
         if n in ("train", "heldout"):
             out += [o for o in library() if o.split == n]
+        elif Path(n).is_dir():
+            files = sorted(Path(n).glob("*.toml"))
+            if not files:
+                raise ObjectFileError(f"{n}: folder holds no .toml object files")
+            out += [resolve_object(str(f)) for f in files]
         else:
             out.append(resolve_object(n))
     return out

@@ -64,7 +64,9 @@ def cmd_collect_dataset(a) -> int:
     r = Recipe(objects=a.objects.split(","), scenes_per_object=a.scenes_per_object, sweep_per_scene=a.sweep_per_scene,
                wiggle_per_scene=a.wiggle_per_scene, seed=a.seed, image_size=a.image_size, hz=a.hz,
                wiggle_rub_power=a.wiggle_rub_power, wiggle_lift_to_move=a.wiggle_lift_to_move,
-               cam_fovy_deg=a.cam_fovy_deg, cam_offsamples=a.cam_offsamples)
+               cam_fovy_deg=a.cam_fovy_deg, cam_offsamples=a.cam_offsamples, object_colors=a.object_colors,
+               cam_jitter_mm=number(a.cam_jitter_mm, "--cam-jitter-mm", 0.0, 10.0),
+               cam_jitter_deg=number(a.cam_jitter_deg, "--cam-jitter-deg", 0.0, 10.0))
     bar, cb = progress_bar(1, "dataset")
     try:
         res = build(r, a.out, progress=cb)
@@ -116,7 +118,7 @@ def register(sub, groups) -> None:
         s.set_defaults(fn=cmd_collect)
 
     s = col.add_parser("dataset", help="a whole dataset from a recipe (resumable)")
-    s.add_argument("--objects", default="train", help="names/paths, or 'train' / 'heldout'")
+    s.add_argument("--objects", default="train", help="names, object files, folders of them, or 'train' / 'heldout'")
     config_arg(s, Recipe, "scenes_per_object", "randomised scenes per object", flag="--scenes")
     config_arg(s, Recipe, "sweep_per_scene", "sweep samples per scene", flag="--sweep")
     config_arg(s, Recipe, "wiggle_per_scene", "wiggle samples per scene", flag="--wiggle")
@@ -132,6 +134,10 @@ def register(sub, groups) -> None:
     config_arg(s, Recipe, "wiggle_lift_to_move",
                "the scripted operator lifts the plug over the top face before a gesture "
                "aimed off the hole (else a plug in the hole stays in it)")
+    config_arg(s, Recipe, "object_colors", "file: the object files' colours; random: plug and housing "
+                                           "over the whole hue range per scene", choices=["file", "random"])
+    config_arg(s, Recipe, "cam_jitter_mm", "per-scene wrist camera mount jitter, ± mm per axis")
+    config_arg(s, Recipe, "cam_jitter_deg", "per-scene wrist camera mount rotation, up to deg")
     s.set_defaults(fn=cmd_collect_dataset)
 
     ds = groups.get("dataset", "inspect datasets")
