@@ -17,7 +17,7 @@ import numpy as np
 
 KINDS = ("sweep", "wiggle", "rollout")
 SPLITS = ("train", "heldout", "user")
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2  # 2: /tf FrameTransforms + camera calibrations; outcome record (docs/DATA_FORMAT.md)
 
 
 @dataclass

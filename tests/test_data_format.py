@@ -17,8 +17,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as hst
 
 from data.dataset import DeltaPoseDataset
-from data.episode import (SIM_EPOCH_NS, TOPIC_EPISODE, TOPIC_IMAGES, TOPIC_LABEL, TOPIC_TCP, EpisodeReader,
-                          EpisodeWriter, _metadata_record, _pose_msg, encode_jpeg, pose_from_msg, recover, t_to_ns)
+from data.episode import (SIM_EPOCH_NS, TOPIC_CALIBRATIONS, TOPIC_EPISODE, TOPIC_IMAGES, TOPIC_LABEL, TOPIC_TCP,
+                          TOPIC_TF, EpisodeReader, EpisodeWriter, _metadata_record, _pose_msg, encode_jpeg, pose_from_msg, recover, t_to_ns)
 from data.index import DatasetIndex
 from data.sample import EpisodeMeta, Sample
 from data.stats import dataset_stats
@@ -157,7 +157,8 @@ def test_standard_mcap_tools_read_it(tmp_path):
         names = {c.topic: summary.schemas[c.schema_id].name for c in summary.channels.values()}
         assert names["/wrist_a/image"] == names["/wrist_b/image"] == "foxglove.CompressedImage"
         assert names["/tcp"] == names["/goal"] == "foxglove.PoseInFrame"
-        assert summary.statistics.channel_message_counts and summary.statistics.message_count == 5 * 4 + 2
+        # 5 samples x (2 images, /tcp, /label, /tf) + /episode, /goal, 2 calibrations, the start /tf (format v2)
+        assert summary.statistics.channel_message_counts and summary.statistics.message_count == 5 * 5 + 2 + 2 + 1
         md = {m.name: m.metadata for m in rd.iter_metadata()}
         assert EpisodeMeta.from_json(md["episode"]["meta"]) == meta
         tcp, imgs, labels = [], [], []
@@ -246,6 +247,172 @@ def test_golden_file_still_reads():
                 img = r.image(k, cam)
                 assert img.shape == (16, 16, 3)
                 assert np.abs(img.astype(int) - g.pattern(k, cam).astype(int)).mean() < 6
+
+
+def _golden(name: str):
+    sys.path.insert(0, str(GOLDEN_DIR))
+    try:
+        import make_golden as g
+    finally:
+        sys.path.remove(str(GOLDEN_DIR))
+    return g, GOLDEN_DIR / name
+
+
+def test_golden_v2_file_reads_with_frames_and_outcome():
+    g, path = _golden("episode_v2.mcap")
+    assert path.stat().st_size < 20_000
+    with EpisodeReader(path) as r:
+        assert r.meta.episode_id == g.EPISODE_ID_V2 and r.meta.object_name == g.OBJECT_V2 and r.complete
+        assert len(r) == 2 and r.outcome == "success"
+        np.testing.assert_array_equal(r.T_world_tcp, g.POSES)
+        np.testing.assert_array_equal(r.t_sim, g.T_SIM)
+        np.testing.assert_array_equal(r.p_goal, g.P_GOAL)
+        assert r.topic_counts[TOPIC_TF] == 3 and r.topic_counts[TOPIC_CALIBRATIONS[1]] == 1
+        for k in range(2):
+            assert np.abs(r.image(k, 1).astype(int) - g.pattern(k, 1).astype(int)).mean() < 6
+    with EpisodeReader(GOLDEN_DIR / "episode_v1.mcap") as r:  # format 1: no frames, no label
+        assert r.outcome is None and TOPIC_TF not in r.topic_counts and len(r) == 2
+
+
+def _decoded(path: Path, topics: list[str]) -> dict[str, list]:
+    """{topic: [(log_time, decoded protobuf)]} decoded with foxglove-schemas-protobuf's own
+    descriptors through the mcap protobuf decoder (what Foxglove reads)."""
+    from mcap.reader import make_reader
+    from mcap_protobuf.decoder import DecoderFactory
+
+    out: dict[str, list] = {t: [] for t in topics}
+    with open(path, "rb") as f:
+        rd = make_reader(f, decoder_factories=[DecoderFactory()])
+        for schema, channel, message, dec in rd.iter_decoded_messages(topics=topics):
+            out[channel.topic].append((message.log_time, schema.name, dec))
+    return out
+
+
+def _tree(tfs) -> dict[str, tuple[str, np.ndarray]]:
+    from data.episode.frames import matrix_from_transform
+    return {tf.child_frame_id: (tf.parent_frame_id, matrix_from_transform(tf)) for tf in tfs.transforms}
+
+
+def _chain(tree, frame: str) -> np.ndarray:
+    """T_world_frame by walking parent links up to "world"."""
+    T = np.eye(4)
+    while frame != "world":
+        parent, T_pf = tree[frame]
+        T = T_pf @ T
+        frame = parent
+    return T
+
+
+def test_foxglove_frames_chain_to_the_simulated_cameras(tmp_path):
+    """The /tf tree of an episode written like the collector does (meta from a real workcell)
+    puts each camera where MuJoCo rendered it, and tcp / goal / socket at the stored poses."""
+    from data.episode.frames import intrinsics
+    from sim.objects import resolve_object
+    from sim.scene import CAMERA_NAMES
+    from sim.workcell import Workcell
+
+    import mujoco
+
+    wc = Workcell(resolve_object("type-c"))
+    wc.set_socket_pose(np.array([0.52, 0.04, wc.spec.socket.outer_mm[2] / 1000.0, 0.3]))
+    mujoco.mj_forward(wc.model, wc.data)
+    tcp = wc.tcp_pose()
+    cams = {}
+    for name in CAMERA_NAMES:
+        cid = wc.model.camera(name).id
+        T = np.eye(4)
+        T[:3, :3] = wc.data.cam_xmat[cid].reshape(3, 3) @ np.diag([1.0, -1.0, -1.0])  # -> optical
+        T[:3, 3] = wc.data.cam_xpos[cid]
+        cams[name] = T
+    fovy = float(wc.model.cam_fovy[wc.model.camera(CAMERA_NAMES[0]).id])
+    meta = make_meta(object_name=wc.spec.name, object_toml=wc.spec_file.source, symmetry=wc.spec.symmetry,
+                     T_world_socket=[float(v) for v in wc.socket_pose], image_size=(48, 64),
+                     config={"workcell": wc.cfg.to_dict()})
+    poses = [tcp, tcp + np.array([0.01, -0.02, 0.03, 0.4])]
+    path = tmp_path / "fx.mcap"
+    with EpisodeWriter(path, meta) as w:
+        for k, p in enumerate(poses):
+            w.add(Sample(t_sim=k / 10, T_world_tcp=p, images=(pattern(k, 0, 48, 64), pattern(k, 1, 48, 64)),
+                         contact=False))
+    topics = [TOPIC_TF, *TOPIC_CALIBRATIONS, *TOPIC_IMAGES]
+    dec = _decoded(path, topics)
+    assert {name for _, name, _ in dec[TOPIC_TF]} == {"foxglove.FrameTransforms"}
+    assert len(dec[TOPIC_TF]) == 1 + len(poses)  # the start tree, then one per sample
+    with EpisodeReader(path) as r:
+        sample_times = list(r.table.log_time)
+    for k, (lt, _, tfs) in enumerate(dec[TOPIC_TF][1:]):
+        assert lt == sample_times[k]
+        tree = _tree(tfs)
+        assert set(tree) == {"tcp", "goal", "socket", *meta.camera_names}
+        T_tcp = _chain(tree, "tcp")
+        np.testing.assert_allclose(T_tcp[:3, 3], poses[k][:3], atol=1e-12)
+        assert abs(np.arctan2(T_tcp[1, 0], T_tcp[0, 0]) - poses[k][3]) < 1e-9
+        for key, want in (("goal", meta.p_goal), ("socket", meta.T_world_socket)):
+            T = _chain(tree, key)
+            np.testing.assert_allclose([*T[:3, 3], np.arctan2(T[1, 0], T[0, 0])], want, atol=1e-9)
+        if k == 0:  # the arm is where MuJoCo rendered it: cameras chained through tcp match MuJoCo's
+            for name, want in cams.items():
+                T = _chain(tree, name)
+                ang = np.degrees(np.arccos(np.clip((np.trace(T[:3, :3].T @ want[:3, :3]) - 1) / 2, -1, 1)))
+                print(f"{name}: {np.abs(T[:3, 3] - want[:3, 3]).max() * 1e3:.3f} mm, {ang:.3f} deg from MuJoCo")
+                assert np.abs(T[:3, 3] - want[:3, 3]).max() < 1e-4, (name, T[:3, 3], want[:3, 3])
+                assert ang < 0.05, (name, ang)
+    for cam, topic in enumerate(TOPIC_CALIBRATIONS):
+        ((lt, schema, cal),) = dec[topic]
+        assert schema == "foxglove.CameraCalibration" and lt == SIM_EPOCH_NS
+        assert cal.frame_id == meta.camera_names[cam] == dec[TOPIC_IMAGES[cam]][0][2].frame_id
+        assert (cal.width, cal.height) == (64, 48)
+        K = np.array(cal.K).reshape(3, 3)
+        np.testing.assert_allclose(K, intrinsics((48, 64), fovy))
+        assert abs(2 * np.degrees(np.arctan(24 / K[1, 1])) - fovy) < 1e-9  # vertical fov of MuJoCo's camera
+        np.testing.assert_allclose(np.array(cal.P).reshape(3, 4)[:, :3], K)
+
+
+def test_foxglove_layout_shipped_and_its_topics_exist():
+    from mcap.reader import make_reader
+
+    from data.foxglove import foxglove_layout, layout_json
+
+    assert (ROOT / "docs" / "foxglove_layout.json").read_text() == layout_json()  # the shipped file is current
+    lay = foxglove_layout()
+    kinds = sorted(k.split("!")[0] for k in lay["configById"])
+    assert kinds == ["3D", "Image", "Image", "Plot"]
+
+    def leaves(node):
+        return [node] if isinstance(node, str) else leaves(node["first"]) + leaves(node["second"])
+    assert sorted(leaves(lay["layout"])) == sorted(lay["configById"])
+    with open(GOLDEN_DIR / "episode_v2.mcap", "rb") as f:
+        summary = make_reader(f).get_summary()
+    topics = {c.topic: summary.schemas[c.schema_id].name for c in summary.channels.values()}
+    cfg = lay["configById"]
+    for t in cfg["3D!easyinsert"]["topics"]:
+        assert t in topics, t
+    for pid in ("Image!wrist_a", "Image!wrist_b"):
+        im = cfg[pid]["imageMode"]
+        assert topics[im["imageTopic"]] == "foxglove.CompressedImage"
+        assert topics[im["calibrationTopic"]] == "foxglove.CameraCalibration"
+    paths = [p["value"] for p in cfg["Plot!delta_p"]["paths"]]
+    assert paths == [f"/label.delta_p[{k}]" for k in range(4)] and topics["/label"] == "easyinsert.Label"
+
+
+def test_outcome_label_in_file(tmp_path):
+    meta = make_meta()
+    w = EpisodeWriter(tmp_path / "o.mcap", meta)
+    for s in make_samples(3):
+        w.add(s)
+    with pytest.raises(ValueError, match="outcome must be one of"):
+        w.set_outcome("maybe")
+    w.set_outcome("failure")
+    w.set_outcome("Success", note="operator pressed S")  # the last label wins
+    partial = w.partial_path.read_bytes()
+    w.close()
+    with EpisodeReader(tmp_path / "o.mcap") as r:
+        assert r.outcome == "success" and r.metadata["outcome"]["note"] == "operator pressed S"
+    (tmp_path / "c.mcap.partial").write_bytes(partial)  # a crash right after labelling keeps the label
+    (rep,) = recover(tmp_path)
+    assert rep.action == "recovered"
+    with EpisodeReader(tmp_path / "c.mcap") as r:
+        assert r.outcome == "success" and len(r) == 3
 
 
 # ---------------------------------------------------------------------------- crash safety

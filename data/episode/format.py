@@ -25,6 +25,11 @@ TOPIC_TCP = "/tcp"
 TOPIC_GOAL = "/goal"
 TOPIC_LABEL = "/label"
 TOPIC_EPISODE = "/episode"
+TOPIC_TF = "/tf"  # foxglove.FrameTransforms, format_version >= 2 (data/episode/frames.py)
+TOPIC_CALIBRATIONS = ("/wrist_a/calibration", "/wrist_b/calibration")  # foxglove.CameraCalibration, v >= 2
+TOPIC_OUTCOME = "/outcome"  # json easyinsert.Outcome, v >= 2: the episode's success / failure label
+OUTCOMES = ("success", "failure")
+OUTCOME_METADATA_NAME = "outcome"
 SAMPLE_TOPICS = (TOPIC_IMAGES[0], TOPIC_IMAGES[1], TOPIC_TCP, TOPIC_LABEL)
 METADATA_NAME = "episode"
 LIBRARY = "easyinsert-studio data.episode"
@@ -53,6 +58,28 @@ EPISODE_JSON_SCHEMA = {
     "type": "object",
     "required": ["episode_id", "object_name", "symmetry", "kind", "p_goal", "hz", "image_size"],
 }
+
+OUTCOME_JSON_SCHEMA = {
+    "title": "easyinsert.Outcome",
+    "description": "Success / failure label of the episode, given when it ended (last message wins).",
+    "type": "object",
+    "properties": {
+        "outcome": {"enum": list(OUTCOMES)},
+        "t_sim": {"type": "number", "description": "simulated time the label was given, s"},
+        "note": {"type": "string"},
+    },
+    "required": ["outcome"],
+}
+
+
+def check_outcome(outcome) -> str | None:
+    """None or one of OUTCOMES (case-insensitive); ValueError naming the allowed values."""
+    if outcome is None:
+        return None
+    if isinstance(outcome, str) and outcome.strip().lower() in OUTCOMES:
+        return outcome.strip().lower()
+    raise ValueError(f"outcome must be one of {OUTCOMES} or None, got {outcome!r}")
+
 
 _CODEC = {"": 0, "zstd": 1, "lz4": 2}
 

@@ -122,6 +122,12 @@ class EpisodeReader:
         return self.metadata.get(METADATA_NAME, {}).get("recovered") == "true"
 
     @property
+    def outcome(self) -> str | None:
+        """The file's success / failure label ("success" | "failure"), None when unlabelled.
+        The index may override it (`DatasetIndex.set_outcome`)."""
+        return self.table.outcome or None
+
+    @property
     def topic_counts(self) -> dict:
         return {t: int(v.shape[0]) for t, v in self.topic_log_times.items()}
 

@@ -14,17 +14,8 @@ from mcap.writer import CompressionType, IndexType
 from mcap.writer import Writer as McapWriter
 
 from ..sample import EpisodeMeta
-from .format import (
-    LIBRARY,
-    METADATA_NAME,
-    PARTIAL_SUFFIX,
-    QUARANTINE_DIR,
-    RECOVERING_SUFFIX,
-    SAMPLE_TOPICS,
-    TOPIC_EPISODE,
-    _fsync_dir,
-    _metadata_record,
-)
+from .format import (LIBRARY, METADATA_NAME, PARTIAL_SUFFIX, QUARANTINE_DIR, RECOVERING_SUFFIX,
+                     SAMPLE_TOPICS, TOPIC_EPISODE, TOPIC_TF, _fsync_dir, _metadata_record)
 
 
 @dataclass
@@ -140,6 +131,7 @@ def _recover_one(partial: Path, root: Path) -> RecoveryReport:
         if t in by_topic:
             by_topic[t].add(m.log_time)
     complete = set.intersection(*by_topic.values())
+    incomplete = set.union(*by_topic.values()) - complete
     dropped = len(set.union(*by_topic.values())) - len(complete)
     if not complete:
         return quarantine("nothing readable: no complete sample" + tail)
@@ -164,7 +156,8 @@ def _recover_one(partial: Path, root: Path) -> RecoveryReport:
             cid_map[cid] = w.register_channel(ch.topic, ch.message_encoding, sid_map.get(ch.schema_id, 0), ch.metadata)
         for m in messages:
             t = topic.get(m.channel_id)
-            if m.channel_id not in cid_map or (t in by_topic and m.log_time not in complete):
+            # per-sample messages (the 4 sample topics, /tf) of an incomplete sample are dropped
+            if m.channel_id not in cid_map or ((t in by_topic or t == TOPIC_TF) and m.log_time in incomplete):
                 continue
             w.add_message(cid_map[m.channel_id], m.log_time, m.data, m.publish_time, m.sequence)
         w.finish()

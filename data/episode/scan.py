@@ -14,26 +14,10 @@ from pathlib import Path
 import numpy as np
 
 from ..sample import EpisodeMeta
-from .format import (
-    _CODEC,
-    _MAGIC,
-    _OP_CHANNEL,
-    _OP_CHUNK,
-    _OP_DATA_END,
-    _OP_FOOTER,
-    _OP_MESSAGE,
-    _OP_METADATA,
-    _OP_SCHEMA,
-    METADATA_NAME,
-    SAMPLE_TOPICS,
-    TOPIC_EPISODE,
-    TOPIC_GOAL,
-    TOPIC_IMAGES,
-    TOPIC_LABEL,
-    TOPIC_TCP,
-    _pb_len_field,
-    pose_from_msg,
-)
+from .format import (_CODEC, _MAGIC, _OP_CHANNEL, _OP_CHUNK, _OP_DATA_END, _OP_FOOTER, _OP_MESSAGE,
+                     _OP_METADATA, _OP_SCHEMA, METADATA_NAME, SAMPLE_TOPICS, TOPIC_EPISODE, TOPIC_GOAL,
+                     TOPIC_IMAGES, TOPIC_LABEL, TOPIC_OUTCOME, TOPIC_TCP, _pb_len_field, check_outcome,
+                     pose_from_msg)
 
 
 @dataclass
@@ -46,6 +30,7 @@ class _Scan:
     label_errors: int = 0
     episode_json: bytes | None = None
     goal_msgs: list = field(default_factory=list)   # [(log_time, bytes)]
+    outcome: str | None = None                      # last valid /outcome label (format_version >= 2)
     chunks: list = field(default_factory=list)      # compressed chunks: (abs records start, len, codec, usize)
     complete: bool = False                          # DataEnd/Footer reached
     stopped_at: int | None = None                   # offset where a truncated/garbled tail begins
@@ -124,6 +109,11 @@ def _scan(buf) -> _Scan:
                             s.goal_msgs.append((lt, bytes(b[p0:rend])))
                         elif topic == TOPIC_EPISODE and s.episode_json is None:
                             s.episode_json = bytes(b[p0:rend])
+                        elif topic == TOPIC_OUTCOME:
+                            try:
+                                s.outcome = check_outcome(json.loads(bytes(b[p0:rend])).get("outcome")) or s.outcome
+                            except (ValueError, AttributeError):
+                                pass  # a bad label is no label
             elif op == _OP_SCHEMA:
                 (sid,) = unpack("<H", b, body)
                 name, p = _rd_str(b, body + 2)
@@ -205,6 +195,8 @@ class SampleTable:
         img: (N, 2, 3) int64 per camera (chunk_id, offset, length) of the JPEG bytes:
             chunk_id -1 -> absolute file offset, else offset into decompressed chunk.
         chunks: (C, 4) int64 (records start, records length, codec 1=zstd 2=lz4, usize).
+        outcome: the file's success / failure label ("" when none; tables cached before
+            format_version 2 have none).
     """
 
     meta_json: str
@@ -215,6 +207,7 @@ class SampleTable:
     log_time: np.ndarray
     img: np.ndarray
     chunks: np.ndarray
+    outcome: str = ""
 
     def __len__(self) -> int:
         return int(self.t_sim.shape[0])
@@ -223,14 +216,15 @@ class SampleTable:
         bio = BytesIO()
         np.savez(bio, meta_json=np.array(self.meta_json), p_goal_file=self.p_goal_file, t_sim=self.t_sim,
                  T_world_tcp=self.T_world_tcp, contact=self.contact, log_time=self.log_time,
-                 img=self.img, chunks=self.chunks)
+                 img=self.img, chunks=self.chunks, outcome=np.array(self.outcome))
         return bio.getvalue()
 
     @classmethod
     def from_bytes(cls, b: bytes) -> "SampleTable":
         z = np.load(BytesIO(b), allow_pickle=False)
-        return cls(meta_json=str(z["meta_json"]), **{k: z[k] for k in
-                   ("p_goal_file", "t_sim", "T_world_tcp", "contact", "log_time", "img", "chunks")})
+        return cls(meta_json=str(z["meta_json"]), outcome=str(z["outcome"]) if "outcome" in z.files else "",
+                   **{k: z[k] for k in ("p_goal_file", "t_sim", "T_world_tcp", "contact", "log_time", "img",
+                                        "chunks")})
 
 
 def _build_table(s: _Scan, meta: EpisodeMeta) -> SampleTable:
@@ -268,6 +262,7 @@ def _build_table(s: _Scan, meta: EpisodeMeta) -> SampleTable:
         log_time=np.asarray(rows_lt, dtype=np.int64).reshape(-1),
         img=np.asarray(rows_img, dtype=np.int64).reshape(-1, 2, 3),
         chunks=np.asarray(s.chunks, dtype=np.int64).reshape(-1, 4),
+        outcome=s.outcome or "",
     )
 
 

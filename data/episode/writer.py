@@ -8,10 +8,13 @@ import fcntl
 import json
 import math
 import os
+import time
 from pathlib import Path
 
 import numpy as np
+from foxglove_schemas_protobuf.CameraCalibration_pb2 import CameraCalibration
 from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
+from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
 from foxglove_schemas_protobuf.PoseInFrame_pb2 import PoseInFrame
 from mcap.writer import CompressionType, IndexType
 from mcap.writer import Writer as McapWriter
@@ -20,25 +23,11 @@ from mcap_protobuf.schema import build_file_descriptor_set
 from sim.pose import ominus
 
 from ..sample import EpisodeMeta, Sample
-from .format import (
-    EPISODE_JSON_SCHEMA,
-    LABEL_JSON_SCHEMA,
-    LIBRARY,
-    METADATA_NAME,
-    PARTIAL_SUFFIX,
-    SIM_EPOCH_NS,
-    TOPIC_EPISODE,
-    TOPIC_GOAL,
-    TOPIC_IMAGES,
-    TOPIC_LABEL,
-    TOPIC_TCP,
-    _final_path,
-    _fsync_dir,
-    _metadata_record,
-    _pose_msg,
-    encode_jpeg,
-    t_to_ns,
-)
+from . import frames
+from .format import (EPISODE_JSON_SCHEMA, LABEL_JSON_SCHEMA, LIBRARY, METADATA_NAME, OUTCOME_JSON_SCHEMA,
+                     OUTCOME_METADATA_NAME, OUTCOMES, PARTIAL_SUFFIX, SIM_EPOCH_NS, TOPIC_CALIBRATIONS, TOPIC_EPISODE,
+                     TOPIC_GOAL, TOPIC_IMAGES, TOPIC_LABEL, TOPIC_OUTCOME, TOPIC_TCP, TOPIC_TF, _final_path,
+                     _fsync_dir, _metadata_record, _pose_msg, check_outcome, encode_jpeg, t_to_ns)
 
 
 class EpisodeWriter:
@@ -123,6 +112,12 @@ class EpisodeWriter:
                                             json.dumps(LABEL_JSON_SCHEMA).encode())
         ep_sid = self._w.register_schema("easyinsert.EpisodeMeta", "jsonschema",
                                          json.dumps(EPISODE_JSON_SCHEMA).encode())
+        tf_sid = self._w.register_schema(
+            FrameTransforms.DESCRIPTOR.full_name, "protobuf",
+            build_file_descriptor_set(FrameTransforms).SerializeToString())
+        cal_sid = self._w.register_schema(
+            CameraCalibration.DESCRIPTOR.full_name, "protobuf",
+            build_file_descriptor_set(CameraCalibration).SerializeToString())
         self._ch_img = tuple(
             self._w.register_channel(t, "protobuf", img_sid, {"camera": name})
             for t, name in zip(TOPIC_IMAGES, meta.camera_names))
@@ -130,12 +125,30 @@ class EpisodeWriter:
         self._ch_goal = self._w.register_channel(TOPIC_GOAL, "protobuf", pose_sid, {"frame": "world"})
         self._ch_label = self._w.register_channel(TOPIC_LABEL, "json", label_sid)
         self._ch_ep = self._w.register_channel(TOPIC_EPISODE, "json", ep_sid)
+        self._ch_tf = self._w.register_channel(TOPIC_TF, "protobuf", tf_sid)
+        self._ch_outcome = self._w.register_channel(TOPIC_OUTCOME, "json", self._w.register_schema(
+            "easyinsert.Outcome", "jsonschema", json.dumps(OUTCOME_JSON_SCHEMA).encode()))
+        self._outcome_seq = 0
+        self.outcome: str | None = None
+        self._ch_cal = tuple(
+            self._w.register_channel(t, "protobuf", cal_sid, {"camera": name})
+            for t, name in zip(TOPIC_CALIBRATIONS, meta.camera_names))
         self._w.add_message(self._ch_ep, SIM_EPOCH_NS, meta.to_json().encode(), SIM_EPOCH_NS, 0)
         self._w.add_message(self._ch_goal, SIM_EPOCH_NS, _pose_msg(self._goal, SIM_EPOCH_NS), SIM_EPOCH_NS, 0)
         self._goal_seq = 1
+        # viewer frames (format_version 2): fixed intrinsics once, the frame tree at start and per sample
+        self._mounts = frames.camera_mounts(meta)
+        for cam in (0, 1):
+            self._w.add_message(self._ch_cal[cam], SIM_EPOCH_NS, frames.calibration_msg(meta, cam, SIM_EPOCH_NS),
+                                SIM_EPOCH_NS, 0)
+        self._w.add_message(self._ch_tf, SIM_EPOCH_NS, self._tf(SIM_EPOCH_NS), SIM_EPOCH_NS, 0)
         self._flush()
 
     # -- internals ------------------------------------------------------------------------
+    def _tf(self, ns: int, T_world_tcp=None) -> bytes:
+        return frames.transforms_msg(ns, p_goal=self._goal, T_world_socket=self.meta.T_world_socket,
+                                     mounts=self._mounts, T_world_tcp=T_world_tcp)
+
     def _flush(self) -> None:
         self._w.flush()  # finishes the chunk in progress and flushes the Python buffer
         if self._fsync:
@@ -183,6 +196,7 @@ class EpisodeWriter:
             m.timestamp.seconds, m.timestamp.nanos = secs, nanos
             self._w.add_message(self._ch_img[cam], ns, m.SerializeToString(), ns, seq)
         self._w.add_message(self._ch_tcp, ns, _pose_msg(tcp, ns), ns, seq)
+        self._w.add_message(self._ch_tf, ns, self._tf(ns, tcp), ns, seq + 1)
         dp = ominus(self._goal, tcp, self.meta.symmetry)
         label = {"t_sim": t, "T_world_tcp": tcp.tolist(), "contact": bool(sample.contact), "delta_p": dp.tolist()}
         self._w.add_message(self._ch_label, ns, json.dumps(label).encode(), ns, seq)
@@ -208,6 +222,24 @@ class EpisodeWriter:
         self._w.add_message(self._ch_goal, ns, _pose_msg(g, ns), ns, self._goal_seq)
         self._goal_seq += 1
         self._goal, self._goal_ns = g, ns
+        self._flush()
+
+    def set_outcome(self, outcome: str, note: str = "") -> None:
+        """Label the episode "success" or "failure" (e.g. when a teleop episode ends): writes
+        an ``/outcome`` message and an ``outcome`` metadata record, then flushes, so the
+        label survives a crash. The last call wins."""
+        self._check_open()
+        outcome = check_outcome(outcome)
+        if outcome is None:
+            raise ValueError(f"outcome must be one of {OUTCOMES}, got None")
+        ns = max(self._last_ns, SIM_EPOCH_NS) + 1
+        t = (ns - SIM_EPOCH_NS) / 1e9
+        body = {"outcome": outcome, "t_sim": t, "note": str(note)}
+        self._w.add_message(self._ch_outcome, ns, json.dumps(body).encode(), ns, self._outcome_seq)
+        self._outcome_seq += 1
+        self._w.add_metadata(OUTCOME_METADATA_NAME, {"outcome": outcome, "note": str(note),
+                                                     "set_unix": repr(time.time())})
+        self.outcome = outcome
         self._flush()
 
     def close(self) -> Path:
