@@ -185,6 +185,11 @@ def _profile(tbl: Any, where: str, depth: int = 0) -> Profile:
     return Profile(kind=kind, params=params, center_mm=center, angle_deg=angle, parts=parts)
 
 
+def parse_profile(tbl: Any, where: str = "profile") -> Profile:
+    """One profile table (a TOML inline table as a dict) validated into a Profile."""
+    return _profile(tbl, where)
+
+
 def parse_object(text: str, *, path: str = "<string>", split: str = "user") -> ObjectSpec:
     """Parse and validate object-file text. Raises ObjectFileError naming the bad field."""
     if not isinstance(text, str):
