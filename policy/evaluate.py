@@ -104,6 +104,10 @@ def run_trial(wc: Workcell, predictor: Predictor | None, cfg: EvalConfig, trial:
     # otherwise carry one trial's arm configuration into the next.
     wc.q_cmd[:] = 0.0
     wc.data.qacc_warmstart[:] = 0.0
+    # ... and the clock: move_to's timeouts and the touch window compare differences of
+    # data.time, which round differently at another absolute time (measured: one trial of
+    # type-c took 14.78 s after a previous trial, 15.39 s on a fresh workcell).
+    wc.data.time = 0.0
     if cfg.socket_pose is not None:
         wc.set_socket_pose(np.asarray(cfg.socket_pose, dtype=np.float64))
     rcfg = RolloutConfig(controller=cfg.controller, c2f=replace(C2FParams(), **cfg.c2f), perturb=cfg.perturb,
@@ -127,11 +131,77 @@ def object_row(spec: ObjectSpec, wc_cfg: WorkcellConfig, clearance_mm: float, re
             "camera": wc_cfg.camera()}
 
 
+@dataclass(frozen=True)
+class PredictorSpec:
+    """How a worker process builds the predictor for itself (a policy is loaded once per
+    worker, not shipped per trial): the checkpoint path (readable on every node: a
+    shared filesystem on a cluster), the sampler settings and the torch device."""
+
+    checkpoint: str
+    n_samples: int | None = None
+    ddim_steps: int | None = None
+    device: str = "cpu"
+
+    def build(self) -> Predictor:
+        from policy.checkpoint import load_checkpoint
+        from policy.rollout import PolicyPredictor
+
+        pol, _ = load_checkpoint(self.checkpoint, device=self.device)
+        return PolicyPredictor(pol, n_samples=self.n_samples, ddim_steps=self.ddim_steps)
+
+
+def _worker_setup(pspec: PredictorSpec | None, cfg: EvalConfig) -> dict:
+    """A Ray worker's state: its predictor (loaded once) and a workcell per object met."""
+    return {"predictor": pspec.build() if pspec is not None else None, "cfg": cfg, "workcells": {}}
+
+
+def _worker_trial(state: dict, item: tuple[ObjectSpec, int]) -> tuple[dict, WorkcellConfig, float]:
+    """One (object, trial) unit on a worker: the trial record, plus what the object's row needs."""
+    spec, t = item
+    wcs = state["workcells"]
+    if spec.name not in wcs:
+        wcs[spec.name] = make_workcell(spec, state["cfg"], state["predictor"])
+    wc = wcs[spec.name]
+    return run_trial(wc, state["predictor"], state["cfg"], t), wc.cfg, wc.spec.socket.clearance_mm
+
+
+def evaluate_workers(specs: Iterable[ObjectSpec], pspec: PredictorSpec | None, cfg: EvalConfig, *,
+                     workers: int, address: str | None = None, on_trial: TrialHook | None = None,
+                     cancel: threading.Event | None = None) -> tuple[list[dict], list[dict]]:
+    """`evaluate` with the (object, trial) units spread over Ray workers (data.workers):
+    the same rows and trial records as in process, since every trial depends only on
+    (cfg.seed, object, trial). on_trial is called in (object, trial) order."""
+    from data.workers import map_units
+
+    if cfg.controller != "oracle" and pspec is None:
+        raise ValueError(f"controller {cfg.controller!r} needs a checkpoint (a PredictorSpec)")
+    specs = list(specs)
+    items = [(sp, t) for sp in specs for t in range(cfg.trials)]
+
+    def on_result(i, res):
+        if on_trial is not None:
+            on_trial(items[i][0].name, items[i][1], res[0])
+
+    out = map_units(_worker_setup, (pspec if cfg.controller != "oracle" else None, cfg), _worker_trial, items,
+                    workers=workers, address=address, on_result=on_result, cancel=cancel,
+                    label=lambda it: f"{it[0].name} trial {it[1]}")
+    rows, trials = [], []
+    for k, sp in enumerate(specs):
+        got = [r for r in out[k * cfg.trials:(k + 1) * cfg.trials] if r is not None]
+        if not got:
+            break
+        res = [r[0] for r in got]
+        trials += res
+        rows.append(object_row(sp, got[0][1], got[0][2], res))
+    return rows, trials
+
+
 def evaluate(specs: Iterable[ObjectSpec], predictor: Predictor | None, cfg: EvalConfig, *,
              on_trial: TrialHook | None = None, on_tick: Callable | None = None,
              cancel: threading.Event | None = None,
              workcell: Callable[[ObjectSpec], Workcell] | None = None) -> tuple[list[dict], list[dict]]:
     """Evaluate objects × cfg.trials in this process. Returns (rows, trial records).
+    (`evaluate_workers` runs the same units on Ray workers.)
 
     workcell: builds the workcell of one object (default `make_workcell`; it is closed
     after the object's trials); a tool that needs the workcell (e.g. a ground-truth

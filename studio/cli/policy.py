@@ -16,16 +16,45 @@ def _default_checkpoint() -> Path:
     return DEFAULT_CHECKPOINT
 
 
-def load_policy(path: str | None):
+def load_policy(path: str | None, device: str = "cpu"):
     """(policy, meta, path) of a checkpoint (default: the shipped generalist), or a clear error."""
     from policy.checkpoint import CheckpointError, load_checkpoint
 
     p = Path(path) if path else _default_checkpoint()
     try:
-        pol, meta = load_checkpoint(p)
+        pol, meta = load_checkpoint(p, device=device)
     except (CheckpointError, FileNotFoundError, ValueError) as e:
         die(f"cannot load checkpoint {p}: {e}")
     return pol, meta, p
+
+
+def workers_check(a) -> None:
+    """--workers / --ray-address: a clear error before anything starts."""
+    from data.workers import check_workers
+
+    try:
+        check_workers(a.workers, a.ray_address)
+    except ValueError as e:
+        die(str(e))
+
+
+def worker_flags(s) -> None:
+    """--workers N and --ray-address ADDR (data.workers)."""
+    s.add_argument("--workers", type=int, default=1,
+                   help="Ray workers (1 = in this process, no Ray; default 1)")
+    s.add_argument("--ray-address", default=None,
+                   help="join this Ray cluster (auto | HOST:PORT | ray://HOST:PORT) instead of a local one")
+
+
+def cli_device(spec: str) -> str:
+    """--device auto|cpu|cuda[:i] -> a torch device string, or a clear error without CUDA."""
+    import torch
+
+    if spec == "auto":
+        return "cuda" if torch.cuda.is_available() else "cpu"
+    if spec.startswith("cuda") and not torch.cuda.is_available():
+        die(f"--device {spec}: torch sees no CUDA device (torch {torch.__version__})")
+    return spec
 
 
 # ------------------------------------------------------------------ collect rollouts
@@ -81,7 +110,14 @@ def cmd_train(a) -> int:
 
 # --------------------------------------------------------------------------- eval
 def cmd_eval(a) -> int:
-    from policy.evaluate import EvalConfig, evaluate, markdown_table
+    from data.workers import WorkerError, uses_ray
+    from policy.evaluate import (
+        EvalConfig,
+        PredictorSpec,
+        evaluate,
+        evaluate_workers,
+        markdown_table,
+    )
     from policy.rollout import PolicyPredictor
 
     specs = expand(a.objects)
@@ -94,22 +130,39 @@ def cmd_eval(a) -> int:
                          offset_cm=offset, clearance_mm=a.clearance_mm, distractors=dist)
     except ValueError as e:
         die(str(e))
+    workers_check(a)
+    device = cli_device(a.device)
     predictor, ckpt = None, None
     if a.controller != "oracle":
-        pol, meta, ckpt = load_policy(a.checkpoint)
+        pol, _meta, ckpt = load_policy(a.checkpoint, device)
         predictor = PolicyPredictor(pol, n_samples=a.samples, ddim_steps=a.ddim_steps, seed=a.seed)
     t0 = time.time()
+    bar, cb = progress_bar(len(specs) * cfg.trials, "eval")
+    n_done = [0]
 
     def on_trial(name, t, s):
+        n_done[0] += 1
+        cb(n_done[0], len(specs) * cfg.trials, {"object": name})
         print(f"{name} trial {t}: {'success' if s['success'] else 'fail'} in {s['steps']} steps, "
               f"proximity {s['proximity_mm']:.1f} mm", file=sys.stderr, flush=True)
 
-    rows, trials = evaluate(specs, predictor, cfg, on_trial=on_trial)
+    try:
+        if uses_ray(a.workers, a.ray_address):
+            pspec = PredictorSpec(str(ckpt), a.samples, a.ddim_steps, device) if ckpt else None
+            rows, trials = evaluate_workers(specs, pspec, cfg, workers=a.workers, address=a.ray_address,
+                                            on_trial=on_trial)
+        else:
+            rows, trials = evaluate(specs, predictor, cfg, on_trial=on_trial)
+    except WorkerError as e:
+        die(str(e), 1)
+    finally:
+        bar.close()
     out = {"objects": rows, "config": {
         "checkpoint": str(ckpt) if ckpt else None, "controller": a.controller, "trials": a.trials,
         "seed": a.seed, "scenes": a.scenes, "perturb": a.perturb, "offset_cm": list(offset),
         "clearance_mm": a.clearance_mm, "distractors": list(dist) if dist else None, "ddim_steps": a.ddim_steps,
-        "n_samples": a.samples, "command": command_line(), "wall_s": round(time.time() - t0, 1)},
+        "n_samples": a.samples, "workers": a.workers, "ray_address": a.ray_address, "device": device,
+        "command": command_line(), "wall_s": round(time.time() - t0, 1)},
         "trials": trials}
     print(markdown_table(rows))
     if a.json:
@@ -243,5 +296,7 @@ def register(sub, groups) -> None:
     s.add_argument("--samples", type=int, default=None, help="diffusion samples per tick")
     config_arg(s, EvalConfig, "clearance_mm", type=float)
     s.add_argument("--distractors", default=None, help="LO-HI distractor count")
+    s.add_argument("--device", default="cpu", choices=devices, help="torch device of the policy (default: cpu)")
+    worker_flags(s)
     s.add_argument("--json", default=None)
     s.set_defaults(fn=cmd_eval)
