@@ -7,8 +7,12 @@ The index is a cache plus the user's edits; the MCAP files stay the truth for sa
   removed ones. Each row caches the episode's `SampleTable` (offsets + labels), so opening
   a dataset never rescans unchanged files.
 - Edits that live only in the index: tags (beyond the file's own ``meta.tags``), soft
-  delete (file moved to ``DIR/.trash/``, restorable), and a goal override per episode
-  (re-registration: labels are recomputed from the new goal; files are not rewritten).
+  delete (file moved to ``DIR/.trash/``, restorable), a goal override per episode
+  (re-registration: labels are recomputed from the new goal; files are not rewritten), and
+  a success / failure label override (the file's own label, format_version 2, is the default).
+
+Schema migrations keep old index files working: version 1 (no outcome) is upgraded in place
+on open (columns added, every row marked for one rescan).
 
 Episode ids are the uuid hex of `EpisodeMeta.episode_id`; a moved/renamed file keeps its
 tags and overrides.
@@ -24,11 +28,13 @@ from pathlib import Path
 
 import numpy as np
 
-from .episode import QUARANTINE_DIR, EpisodeReader, SampleTable
+from .episode import OUTCOMES, QUARANTINE_DIR, EpisodeReader, SampleTable, check_outcome
 
 INDEX_NAME = "index.sqlite"
 TRASH_DIR = ".trash"
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
+#: `episodes(outcome=...)` value selecting episodes without a label.
+UNLABELLED = "unlabelled"
 
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS info(key TEXT PRIMARY KEY, value TEXT);
@@ -45,7 +51,8 @@ CREATE TABLE IF NOT EXISTS episodes(
     complete INTEGER NOT NULL, recovered INTEGER NOT NULL,
     deleted REAL,                      -- unix time of soft delete, NULL if live
     delete_batch INTEGER,
-    sample_table BLOB NOT NULL
+    sample_table BLOB NOT NULL,
+    outcome TEXT                       -- the file's success / failure label (v2), NULL if none
 );
 CREATE TABLE IF NOT EXISTS tags(
     episode_id TEXT NOT NULL, tag TEXT NOT NULL, source TEXT NOT NULL,   -- 'file' | 'user'
@@ -54,6 +61,8 @@ CREATE TABLE IF NOT EXISTS tags_removed(episode_id TEXT NOT NULL, tag TEXT NOT N
     PRIMARY KEY(episode_id, tag));
 CREATE TABLE IF NOT EXISTS goal_overrides(
     episode_id TEXT PRIMARY KEY, p_goal TEXT NOT NULL, note TEXT, set_unix REAL NOT NULL);
+CREATE TABLE IF NOT EXISTS outcome_overrides(   -- outcome NULL: the user cleared the file's label
+    episode_id TEXT PRIMARY KEY, outcome TEXT, note TEXT, set_unix REAL NOT NULL);
 CREATE INDEX IF NOT EXISTS episodes_object ON episodes(object);
 CREATE INDEX IF NOT EXISTS tags_tag ON tags(tag);
 """
@@ -107,6 +116,8 @@ class EpisodeRow:
     complete: bool
     recovered: bool
     deleted: bool
+    outcome: str | None = None        # effective label: "success" | "failure" | None
+    outcome_file: str | None = None   # the label recorded in the file
 
 
 @dataclass
@@ -175,12 +186,31 @@ class DatasetIndex:
         row = self._db.execute("SELECT value FROM info WHERE key='schema_version'").fetchone()
         if row is None:
             self._db.execute("INSERT INTO info VALUES('schema_version', ?)", (str(SCHEMA_VERSION),))
+        elif int(row[0]) < SCHEMA_VERSION:
+            self._migrate(int(row[0]))
         elif int(row[0]) != SCHEMA_VERSION:
-            raise ValueError(f"{self.db_path}: index schema version {row[0]} != {SCHEMA_VERSION}; "
-                             f"delete the file to rebuild it")
+            raise ValueError(f"{self.db_path}: index schema version {row[0]} is newer than this code's "
+                             f"{SCHEMA_VERSION}; update the code (or delete the file to rebuild it)")
         self.last_report: RefreshReport | None = None
         if refresh:
             self.refresh()
+
+    def _migrate(self, old: int) -> None:
+        """Upgrade an index written by older code, in one transaction."""
+        db = self._db
+        db.execute("BEGIN IMMEDIATE")
+        try:
+            if old < 2:
+                cols = {r[1] for r in db.execute("PRAGMA table_info(episodes)")}
+                if "outcome" not in cols:
+                    db.execute("ALTER TABLE episodes ADD COLUMN outcome TEXT")
+                # v1 rows never read the file's label: rescan each once (size -1 never matches)
+                db.execute("UPDATE episodes SET size=-1 WHERE deleted IS NULL")
+            db.execute("UPDATE info SET value=? WHERE key='schema_version'", (str(SCHEMA_VERSION),))
+            db.execute("COMMIT")
+        except BaseException:
+            db.execute("ROLLBACK")
+            raise
 
     # -- lifecycle ------------------------------------------------------------------------
     def close(self) -> None:
@@ -217,7 +247,7 @@ class DatasetIndex:
                 continue
             try:
                 with EpisodeReader(self.root / rel) as r:
-                    scanned[rel] = (r.table, r.meta, r.complete, r.recovered)
+                    scanned[rel] = (r.table, r.meta, r.complete, r.recovered, r.outcome)
             except (ValueError, OSError) as e:
                 scanned[rel] = e
         db.execute("BEGIN IMMEDIATE")
@@ -230,7 +260,7 @@ class DatasetIndex:
                     if old is not None:
                         db.execute("DELETE FROM episodes WHERE relpath=?", (rel,))
                     continue
-                table, meta, complete, recovered = res
+                table, meta, complete, recovered, outcome = res
                 eid = meta.episode_id
                 other = by_id.get(eid)
                 if other is not None and other != rel:
@@ -251,10 +281,11 @@ class DatasetIndex:
                 db.execute(
                     "INSERT OR REPLACE INTO episodes(episode_id, relpath, orig_relpath, object, kind, split, "
                     "symmetry, hz, samples, duration, p_goal, created, size, mtime_ns, complete, recovered, "
-                    "deleted, delete_batch, sample_table) VALUES(?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,NULL,NULL,?)",
+                    "deleted, delete_batch, sample_table, outcome) "
+                    "VALUES(?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,NULL,NULL,?,?)",
                     (eid, rel, rel, meta.object_name, meta.kind, meta.split, meta.symmetry, meta.hz, n, dur,
                      json.dumps(table.p_goal_file.tolist()), meta.created_unix, size, mtime, int(complete),
-                     int(recovered), table.to_bytes()))
+                     int(recovered), table.to_bytes(), outcome))
                 by_id[eid] = rel
                 db.execute("DELETE FROM tags WHERE episode_id=? AND source='file'", (eid,))
                 for t in meta.tags:
@@ -279,23 +310,30 @@ class DatasetIndex:
     # -- queries --------------------------------------------------------------------------
     def _row(self, r) -> EpisodeRow:
         (eid, relpath, obj, kind, split, sym, hz, samples, dur, goal, created, complete, recovered,
-         deleted, override) = r
+         deleted, override, outcome_file, has_oo, outcome_over) = r
         g_file = np.asarray(json.loads(goal), dtype=np.float64)
         g_over = None if override is None else np.asarray(json.loads(override), dtype=np.float64)
         tags = [t for (t,) in self._db.execute("SELECT tag FROM tags WHERE episode_id=? ORDER BY tag", (eid,))]
         return EpisodeRow(eid, self.root / relpath, relpath, obj, kind, split, int(sym), float(hz), int(samples),
                           float(dur), g_file if g_over is None else g_over, g_file, g_over, tags, float(created),
-                          bool(complete), bool(recovered), deleted is not None)
+                          bool(complete), bool(recovered), deleted is not None,
+                          outcome_over if has_oo else outcome_file, outcome_file)
 
     _COLS = ("e.episode_id, e.relpath, e.object, e.kind, e.split, e.symmetry, e.hz, e.samples, e.duration, "
-             "e.p_goal, e.created, e.complete, e.recovered, e.deleted, g.p_goal")
+             "e.p_goal, e.created, e.complete, e.recovered, e.deleted, g.p_goal, e.outcome, "
+             "o.episode_id IS NOT NULL, o.outcome")
+    _FROM = ("episodes e LEFT JOIN goal_overrides g ON g.episode_id=e.episode_id "
+             "LEFT JOIN outcome_overrides o ON o.episode_id=e.episode_id")
+    #: SQL of the effective outcome (override, else the file's)
+    _OUTCOME = "(CASE WHEN o.episode_id IS NOT NULL THEN o.outcome ELSE e.outcome END)"
 
-    def episodes(self, *, object=None, kind=None, split=None, tag=None, include_deleted: bool = False,
-                 deleted_only: bool = False) -> list[EpisodeRow]:
+    def episodes(self, *, object=None, kind=None, split=None, tag=None, outcome=None,
+                 include_deleted: bool = False, deleted_only: bool = False) -> list[EpisodeRow]:
         """Rows matching every given filter, oldest first.
 
         object / kind / split: a value or a list of values (any of them).
         tag: a tag or a list of tags (the episode must carry all of them).
+        outcome: "success" | "failure" | "unlabelled" (effective label), or a list of them.
         """
         where, args = [], []
         for col, v in (("object", object), ("kind", kind), ("split", split)):
@@ -306,18 +344,26 @@ class DatasetIndex:
         for t in _strs(tag) or []:
             where.append("EXISTS (SELECT 1 FROM tags t WHERE t.episode_id=e.episode_id AND t.tag=?)")
             args.append(t)
+        outs = _strs(outcome)
+        if outs is not None:
+            bad = [o for o in outs if o not in OUTCOMES + (UNLABELLED,)]
+            if bad:
+                raise ValueError(f"outcome filter must be among {OUTCOMES + (UNLABELLED,)}, got {bad}")
+            conds = [f"{self._OUTCOME} IS NULL" if o == UNLABELLED else f"{self._OUTCOME}=?" for o in outs]
+            args += [o for o in outs if o != UNLABELLED]
+            where.append("(" + " OR ".join(conds) + ")")
         if deleted_only:
             where.append("e.deleted IS NOT NULL")
         elif not include_deleted:
             where.append("e.deleted IS NULL")
-        sql = (f"SELECT {self._COLS} FROM episodes e LEFT JOIN goal_overrides g ON g.episode_id=e.episode_id"
+        sql = (f"SELECT {self._COLS} FROM {self._FROM}"
                + (" WHERE " + " AND ".join(where) if where else "") + " ORDER BY e.created, e.relpath")
         return [self._row(r) for r in self._db.execute(sql, args).fetchall()]
 
     def get(self, episode_id: str) -> EpisodeRow:
         """The row of one episode (deleted ones included). ValueError if unknown."""
-        r = self._db.execute(f"SELECT {self._COLS} FROM episodes e LEFT JOIN goal_overrides g "
-                             f"ON g.episode_id=e.episode_id WHERE e.episode_id=?", (episode_id,)).fetchone()
+        r = self._db.execute(f"SELECT {self._COLS} FROM {self._FROM} WHERE e.episode_id=?",
+                             (episode_id,)).fetchone()
         if r is None:
             raise ValueError(f"unknown episode id {episode_id!r} in {self.db_path}")
         return self._row(r)
@@ -486,6 +532,28 @@ class DatasetIndex:
                 for e, g in self._db.execute("SELECT episode_id, p_goal FROM goal_overrides")}
 
 
-def open_index(root, refresh: bool = True) -> DatasetIndex:
-    """`DatasetIndex(root, refresh)`."""
-    return DatasetIndex(root, refresh=refresh)
+    # -- success / failure label -------------------------------------------------------------
+    def set_outcome(self, ids, outcome: str | None, note: str = "") -> None:
+        """Label episodes "success" or "failure" (None: explicitly unlabelled), overriding the
+        label in the file (which is never rewritten). ids: one id or a list."""
+        ids = _ids(ids)
+        outcome = check_outcome(outcome)
+        self._require(ids)
+        with self._db:
+            self._db.execute("BEGIN")
+            for eid in ids:
+                self._db.execute("INSERT OR REPLACE INTO outcome_overrides VALUES(?,?,?,?)",
+                                 (eid, outcome, str(note), time.time()))
+
+    def clear_outcome(self, ids) -> None:
+        """Drop label overrides: back to the label recorded in the file (if any)."""
+        ids = _ids(ids)
+        self._require(ids)
+        with self._db:
+            self._db.execute("BEGIN")
+            for eid in ids:
+                self._db.execute("DELETE FROM outcome_overrides WHERE episode_id=?", (eid,))
+
+    def outcome(self, episode_id: str) -> str | None:
+        """The effective label of one episode: "success" | "failure" | None."""
+        return self.get(episode_id).outcome
