@@ -8,7 +8,6 @@ the unit in progress.
 """
 from __future__ import annotations
 
-import json
 import shutil
 import sys
 import threading
@@ -77,77 +76,123 @@ def expand_objects(names: list[str]) -> list[ObjectSpec]:
     return out
 
 
+Collector = Callable[..., tuple[dict, bool]]
+
+
+def _run_unit(collect: Collector, spec: ObjectSpec, k: int, unit_seed: int, unit: Path, wc_cfg: WorkcellConfig,
+              base: int = 0, progress: Callable | None = None, cancel: threading.Event | None = None) -> dict:
+    """One (object, scene) unit from scratch: {"status": "done" | "failed" | "cancelled",
+    "record" (the DONE record) | "error"}. Idempotent: a partial folder is removed first,
+    so a unit lost with a killed worker is simply run again."""
+    if unit.exists():       # unfinished by a crash: redo it whole
+        shutil.rmtree(unit)
+    unit.mkdir(parents=True)
+    wc = Workcell(spec, wc_cfg, seed=unit_seed)
+    try:
+        rng = np.random.default_rng(unit_seed)
+        wc.randomize(rng)
+        try:
+            goal = register_auto(wc, rng)
+        except RuntimeError as e:
+            shutil.rmtree(unit)
+            return {"status": "failed", "error": f"{spec.name} scene {k}: {e}"}
+        goal.save(unit / "goal.json")
+        record, cancelled = collect(wc, unit, goal, unit_seed, base, spec, progress, cancel)
+    finally:
+        wc.close()
+    if cancelled:
+        return {"status": "cancelled"}
+    record = {**record, "goal_error_mm": goal.error_mm, "seed": unit_seed}
+    atomic_write_json(unit / "DONE.json", record)
+    return {"status": "done", "record": record}
+
+
+def _unit_on_worker(collect: Collector, item: tuple) -> dict:
+    """data.workers unit: (spec, k, unit_seed, unit dir, workcell config) -> _run_unit's result."""
+    spec, k, unit_seed, unit, wc_cfg = item
+    return _run_unit(collect, spec, k, unit_seed, unit, wc_cfg)
+
+
 def build_scenes(specs: list[ObjectSpec], scenes_per_object: int, out: Path, seed: int,
-                 wc_cfg: WorkcellConfig, per_unit: int, collect: Callable, *, kind: str,
-                 cancel: threading.Event | None = None, log=None) -> dict:
+                 wc_cfg: WorkcellConfig, per_unit: int, setup: Callable[..., Collector], setup_args: tuple, *,
+                 kind: str, progress: Callable | None = None, cancel: threading.Event | None = None, log=None,
+                 workers: int = 1, address: str | None = None) -> dict:
     """The resumable unit loop every scene-based dataset shares: for each (object, scene)
-    unit, a folder with a randomised scene (seed `seed * 100003 + i`), its scripted goal
-    registration and whatever `collect(wc, unit_dir, goal, unit_seed, base, spec)` writes
-    there. `collect` returns (DONE record, cancelled); a finished unit is marked by an
-    atomic DONE.json and skipped on a rerun, an unfinished one (a crash) is redone whole,
-    a scene whose registration fails is skipped and reported. Returns {"units",
-    "samples_target", "done_samples", "failures", "wall_s"}."""
+    unit, a folder with a randomised scene (seed `seed * 100003 + i`, i the unit's index
+    in (object, scene) order, whatever the number of workers), its scripted goal
+    registration and whatever the collector writes there. A finished unit is marked by
+    an atomic DONE.json and skipped on a rerun, an unfinished one (a crash, a killed
+    worker) is redone whole, a scene whose registration fails is skipped and reported.
+
+    setup(*setup_args) -> collect(wc, unit_dir, goal, unit_seed, base, spec, progress,
+    cancel) -> (DONE record, cancelled): a module-level function, so that each Ray
+    worker (workers > 1 or an `address`, see data.workers) builds its collector once (a
+    policy, say); one worker runs in this process. progress(done, total, info) counts
+    samples (within a unit in process; per finished unit on workers). Returns {"units",
+    "samples_target", "done_samples", "failures", "wall_s", "workers"}."""
+    from data.workers import map_units, uses_ray
+
     log = log or (lambda msg: print(msg, file=sys.stderr, flush=True))
     units = [(s, k) for s in specs for k in range(scenes_per_object)]
     total = len(units) * per_unit
-    done_samples = 0
     t0 = time.time()
-    failures = []
+    failures: list[str] = []
+    todo = []
+    done_samples = 0
     for i, (spec, k) in enumerate(units):
-        if cancel is not None and cancel.is_set():
-            break
         unit = out / spec.name / f"scene{k:02d}"
-        marker = unit / "DONE.json"
-        if marker.exists():
+        if (unit / "DONE.json").exists():
             done_samples += per_unit
-            continue
-        if unit.exists():       # unfinished by a crash: redo it whole
-            shutil.rmtree(unit)
-        unit.mkdir(parents=True)
-        unit_seed = seed * 100003 + i
-        wc = Workcell(spec, wc_cfg, seed=unit_seed)
-        try:
-            rng = np.random.default_rng(unit_seed)
-            wc.randomize(rng)
-            try:
-                goal = register_auto(wc, rng)
-            except RuntimeError as e:
-                failures.append(f"{spec.name} scene {k}: {e}")
-                log(f"{kind}: skipping {spec.name} scene {k}: {e}")
-                shutil.rmtree(unit)
-                continue
-            goal.save(unit / "goal.json")
-            record, cancelled = collect(wc, unit, goal, unit_seed, done_samples, spec)
-        finally:
-            wc.close()
-        if cancelled:
-            break
-        atomic_write_json(marker, {**record, "goal_error_mm": goal.error_mm, "seed": unit_seed})
-        done_samples += per_unit
-        log(f"{kind}: {spec.name} scene {k} done ({done_samples}/{total} samples, "
-            f"{done_samples / max(time.time() - t0, 1e-9):.0f}/s)")
-    return {"units": len(units), "samples_target": total, "done_samples": done_samples,
-            "failures": failures, "wall_s": round(time.time() - t0, 1)}
+        else:
+            todo.append((spec, k, seed * 100003 + i, unit, wc_cfg))
+    state = {"done": done_samples}
 
-
-def build(recipe: Recipe, out_dir: str | Path, *, progress=None,
-          cancel: threading.Event | None = None, log=None) -> dict:
-    """Build (or finish building) the dataset. Returns a summary; writes RECIPE.json."""
-    cfg = CollectConfig(hz=recipe.hz, wiggle_rub_power=recipe.wiggle_rub_power,  # validates first
-                        wiggle_lift_to_move=recipe.wiggle_lift_to_move)
-    out = Path(out_dir)
-    if out.exists() and not out.is_dir():
-        raise NotADirectoryError(f"dataset path {out} exists and is not a directory")
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "RECIPE.json").write_text(json.dumps(recipe.to_dict(), indent=1))
-    specs = expand_objects(recipe.objects)
-    per_unit = recipe.sweep_per_scene + recipe.wiggle_per_scene
-    total = len(specs) * recipe.scenes_per_object * per_unit
-
-    def collect(wc, unit, goal, seed, base, spec):
-        def prog(done, tot, info, _base=base):
+    def finished(item, res) -> None:
+        spec, k = item[0], item[1]
+        if res["status"] == "failed":
+            failures.append(res["error"])
+            log(f"{kind}: skipping {res['error']}")
+        elif res["status"] == "done":
+            state["done"] += per_unit
             if progress is not None:
-                progress(_base + done, total, {"object": spec.name, "scene": unit.name})
+                progress(state["done"], total, {"object": spec.name, "scene": f"scene{k:02d}"})
+            log(f"{kind}: {spec.name} scene {k} done ({state['done']}/{total} samples, "
+                f"{state['done'] / max(time.time() - t0, 1e-9):.0f}/s)")
+
+    if uses_ray(workers, address):
+        map_units(setup, setup_args, _unit_on_worker, todo, workers=workers, address=address, cancel=cancel,
+                  ordered=False, on_result=lambda j, res: finished(todo[j], res),
+                  label=lambda it: f"{it[0].name} scene {it[1]}")
+    else:
+        collect = setup(*setup_args)
+        for item in todo:
+            if cancel is not None and cancel.is_set():
+                break
+            spec, k, unit_seed, unit, cfg = item
+            base = state["done"]
+
+            def prog(done, tot, info, _base=base):
+                if progress is not None:
+                    progress(_base + done, total, info)
+
+            res = _run_unit(collect, spec, k, unit_seed, unit, cfg, base, prog, cancel)
+            if res["status"] == "cancelled":
+                break
+            finished(item, res)
+    return {"units": len(units), "samples_target": total, "done_samples": state["done"],
+            "failures": failures, "wall_s": round(time.time() - t0, 1), "workers": workers}
+
+
+def recipe_collector(recipe_dict: dict) -> Collector:
+    """The collector of a recipe's unit: its sweep, then its wiggle (build_scenes' setup)."""
+    recipe = Recipe(**recipe_dict)
+    cfg = CollectConfig(hz=recipe.hz, wiggle_rub_power=recipe.wiggle_rub_power,
+                        wiggle_lift_to_move=recipe.wiggle_lift_to_move)
+
+    def collect(wc, unit, goal, seed, base, spec, progress, cancel):
+        def prog(done, tot, info):
+            if progress is not None:
+                progress(done, tot, {"object": spec.name, "scene": unit.name})
 
         r1 = collect_sweep(wc, unit, recipe.sweep_per_scene, goal, seed=seed, cfg=cfg, progress=prog,
                            cancel=cancel)
@@ -155,5 +200,26 @@ def build(recipe: Recipe, out_dir: str | Path, *, progress=None,
                             progress=lambda d, t, inf: prog(r1["samples"] + d, t, inf), cancel=cancel)
         return {"sweep": r1["samples"], "wiggle": r2["samples"]}, r1["cancelled"] or r2["cancelled"]
 
+    return collect
+
+
+def build(recipe: Recipe, out_dir: str | Path, *, progress=None,
+          cancel: threading.Event | None = None, log=None, workers: int = 1, address: str | None = None) -> dict:
+    """Build (or finish building) the dataset. Returns a summary; writes RECIPE.json.
+    workers / address: spread the (object, scene) units over Ray workers (data.workers);
+    the units, their seeds and so the samples are the same for any number."""
+    from data.workers import check_workers
+
+    check_workers(workers, address)
+    CollectConfig(hz=recipe.hz, wiggle_rub_power=recipe.wiggle_rub_power,  # validates first
+                  wiggle_lift_to_move=recipe.wiggle_lift_to_move)
+    out = Path(out_dir)
+    if out.exists() and not out.is_dir():
+        raise NotADirectoryError(f"dataset path {out} exists and is not a directory")
+    specs = expand_objects(recipe.objects)
+    out.mkdir(parents=True, exist_ok=True)
+    atomic_write_json(out / "RECIPE.json", recipe.to_dict(), indent=1)
+    per_unit = recipe.sweep_per_scene + recipe.wiggle_per_scene
     return build_scenes(specs, recipe.scenes_per_object, out, recipe.seed, recipe.workcell_config(), per_unit,
-                        collect, kind="recipe", cancel=cancel, log=log)
+                        recipe_collector, (recipe.to_dict(),), kind="recipe", progress=progress, cancel=cancel,
+                        log=log, workers=workers, address=address)

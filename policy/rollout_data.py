@@ -91,7 +91,8 @@ def collect_rollouts(wc: Workcell, out_dir: str | Path, n_samples: int, goal: Go
 def build_rollout_dataset(checkpoint: str | Path, objects: list[str], out_dir: str | Path, *,
                           scenes_per_object: int = 2, samples_per_scene: int = 300, seed: int = 0,
                           max_iters: int = 20, progress: Progress | None = None,
-                          cancel: threading.Event | None = None, log=None) -> dict:
+                          cancel: threading.Event | None = None, log=None, workers: int = 1,
+                          address: str | None = None) -> dict:
     """Rollout episodes of `checkpoint` on every object, a few randomised scenes each, for
     training a generalist on its own mistakes (resumable like data.recipes.build).
 
@@ -100,19 +101,22 @@ def build_rollout_dataset(checkpoint: str | Path, objects: list[str], out_dir: s
     at max_iters iterations each. A unit is marked done by an atomic DONE.json; a rerun
     skips done units and redoes unfinished ones. Writes RECIPE.json with the checkpoint's
     weights digest; resuming a folder made with another checkpoint or recipe is refused
-    (ValueError naming what differs). Returns {"units", "samples_target", "done_samples", "failures", "wall_s"}.
+    (ValueError naming what differs). workers / address: the units on Ray workers
+    (data.workers), each loading the policy once; the same units and seeds for any number.
+    Returns {"units", "samples_target", "done_samples", "failures", "wall_s", "workers"}.
     """
     import json
 
     from data.recipes import build_scenes, expand_objects
+    from data.workers import check_workers
     from policy.checkpoint import load_checkpoint, read_meta
-    from policy.rollout import PolicyPredictor
     from sim.scene import WorkcellConfig
 
     if scenes_per_object < 1 or samples_per_scene < 1 or max_iters < 1:
         raise ValueError("scenes_per_object, samples_per_scene and max_iters must be >= 1")
     if seed < 0:
         raise ValueError(f"seed must be >= 0, got {seed}")
+    check_workers(workers, address)
     out = Path(out_dir)
     if out.exists() and not out.is_dir():
         raise NotADirectoryError(f"dataset path {out} exists and is not a directory")
@@ -135,17 +139,28 @@ def build_rollout_dataset(checkpoint: str | Path, objects: list[str], out_dir: s
             raise ValueError(f"{out} holds rollouts of another recipe (differs in {diff}); "
                              f"use a new --out or delete it")
     atomic_write_json(out / "RECIPE.json", recipe, indent=1)
+    return build_scenes(specs, scenes_per_object, out, seed, WorkcellConfig(**pol.cfg.camera()),
+                        samples_per_scene, rollout_collector, (str(checkpoint), samples_per_scene, max_iters),
+                        kind="rollouts", progress=progress, cancel=cancel, log=log, workers=workers,
+                        address=address)
+
+
+def rollout_collector(checkpoint: str, samples_per_scene: int, max_iters: int):
+    """The collector of a rollout unit (data.recipes.build_scenes' setup): the policy is
+    loaded once per process; each unit's sampler is seeded by its unit seed."""
+    from policy.checkpoint import load_checkpoint
+    from policy.rollout import PolicyPredictor
+
+    pol, _ = load_checkpoint(checkpoint)
     cfg = CollectConfig(hz=15.0)
     rcfg = RolloutConfig(controller="c2f", max_iters=max_iters)
-    total = len(specs) * scenes_per_object * samples_per_scene
 
-    def collect(wc, unit, goal, s, base, spec):
+    def collect(wc, unit, goal, s, base, spec, progress, cancel):
         res = collect_rollouts(wc, unit, samples_per_scene, goal, PolicyPredictor(pol, seed=s), seed=s,
                                cfg=cfg, rollout=rcfg, cancel=cancel,
-                               progress=lambda d, tot, info: progress and progress(
-                                   base + d, total, {"object": spec.name, **info}))
+                               progress=lambda d, tot, info: progress and progress(d, tot, {"object": spec.name,
+                                                                                            **info}))
         return ({"rollout": res["samples"], "attempts": res["attempts"], "successes": res["successes"]},
                 res["cancelled"])
 
-    return build_scenes(specs, scenes_per_object, out, seed, WorkcellConfig(**pol.cfg.camera()),
-                        samples_per_scene, collect, kind="rollouts", cancel=cancel, log=log)
+    return collect

@@ -67,9 +67,15 @@ def cmd_collect_dataset(a) -> int:
                cam_fovy_deg=a.cam_fovy_deg, cam_offsamples=a.cam_offsamples, object_colors=a.object_colors,
                cam_jitter_mm=number(a.cam_jitter_mm, "--cam-jitter-mm", 0.0, 10.0),
                cam_jitter_deg=number(a.cam_jitter_deg, "--cam-jitter-deg", 0.0, 10.0))
+    from data.workers import WorkerError
+    from studio.cli.policy import workers_check
+
+    workers_check(a)
     bar, cb = progress_bar(1, "dataset")
     try:
-        res = build(r, a.out, progress=cb)
+        res = build(r, a.out, progress=cb, workers=a.workers, address=a.ray_address)
+    except WorkerError as e:
+        die(f"{e} (finished units are kept; rerun the same command to resume)", 1)
     finally:
         bar.close()
     print(json.dumps(res))
@@ -138,6 +144,9 @@ def register(sub, groups) -> None:
                                            "over the whole hue range per scene", choices=["file", "random"])
     config_arg(s, Recipe, "cam_jitter_mm", "per-scene wrist camera mount jitter, ± mm per axis")
     config_arg(s, Recipe, "cam_jitter_deg", "per-scene wrist camera mount rotation, up to deg")
+    from studio.cli.policy import worker_flags
+
+    worker_flags(s)
     s.set_defaults(fn=cmd_collect_dataset)
 
     ds = groups.get("dataset", "inspect datasets")

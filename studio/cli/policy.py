@@ -62,6 +62,9 @@ def cmd_collect_rollouts(a) -> int:
     from policy.checkpoint import CheckpointError
     from policy.rollout_data import build_rollout_dataset
 
+    from data.workers import WorkerError
+
+    workers_check(a)
     ckpt = Path(a.checkpoint) if a.checkpoint else _default_checkpoint()
     if not ckpt.exists():
         die(f"checkpoint {ckpt} not found")
@@ -69,9 +72,11 @@ def cmd_collect_rollouts(a) -> int:
     try:
         res = build_rollout_dataset(ckpt, a.objects.split(","), a.out, scenes_per_object=a.scenes,
                                     samples_per_scene=a.samples, seed=a.seed, max_iters=a.max_iters,
-                                    progress=cb)
+                                    progress=cb, workers=a.workers, address=a.ray_address)
     except (ValueError, NotADirectoryError, CheckpointError) as e:
         die(str(e))
+    except WorkerError as e:
+        die(f"{e} (finished units are kept; rerun the same command to resume)", 1)
     finally:
         bar.close()
     print(json.dumps(res))
@@ -120,6 +125,7 @@ def cmd_eval(a) -> int:
     )
     from policy.rollout import PolicyPredictor
 
+    workers_check(a)
     specs = expand(a.objects)
     if a.clearance_mm is not None:
         number(a.clearance_mm, "--clearance-mm", 0.01, 5.0)
@@ -130,7 +136,6 @@ def cmd_eval(a) -> int:
                          offset_cm=offset, clearance_mm=a.clearance_mm, distractors=dist)
     except ValueError as e:
         die(str(e))
-    workers_check(a)
     device = cli_device(a.device)
     predictor, ckpt = None, None
     if a.controller != "oracle":
@@ -250,6 +255,7 @@ def register(sub, groups) -> None:
     s.add_argument("--max-iters", type=int, default=20, help="controller iterations per attempt")
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--out", required=True)
+    worker_flags(s)
     s.set_defaults(fn=cmd_collect_rollouts)
 
     s = sub.add_parser("train", help="train (or fine-tune with --init) the Δp policy")
