@@ -55,7 +55,7 @@ def uses_ray(workers: int, address: str | None) -> bool:
 
 
 @contextmanager
-def cluster(workers: int, address: str | None = None, *, connect_timeout_s: float = 20.0) -> Iterator[dict]:
+def cluster(workers: int, address: str | None = None, *, connect_timeout_s: float = 15.0) -> Iterator[dict]:
     """Connect this process to Ray for the duration of the block: a fresh local cluster of
     `workers` CPUs on loopback, or the existing cluster at `address` (it must offer at
     least `workers` CPUs). Yields {"address", "init_s", "cpus", "local"}. Leaves a

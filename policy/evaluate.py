@@ -231,13 +231,23 @@ def evaluate(specs: Iterable[ObjectSpec], predictor: Predictor | None, cfg: Eval
 
 def run_eval(specs, n_trials, *, controller, predictor, seed, perturb=False, offset_cm=(3.0, 6.0),
              clearance_mm=None, distractors=None, on_trial=None, cancel=None, c2f_overrides=None,
-             socket_pose=None, scenes="per-object", workcell=None, on_tick=None):
-    """Keyword form of `evaluate` (the signature the callers have always used)."""
+             socket_pose=None, scenes="per-object", workcell=None, on_tick=None, workers=1, address=None,
+             predictor_spec: PredictorSpec | None = None):
+    """Keyword form of `evaluate` (the signature the callers have always used). With
+    workers > 1 or a Ray `address`, the trials run on Ray workers (`evaluate_workers`),
+    which build their predictor from `predictor_spec` (needed unless the oracle runs)."""
     cfg = EvalConfig(trials=n_trials, controller=controller, seed=seed, scenes=scenes, perturb=perturb,
                      offset_cm=tuple(offset_cm), clearance_mm=clearance_mm,
                      distractors=tuple(distractors) if distractors is not None else None,
                      socket_pose=tuple(float(x) for x in socket_pose) if socket_pose is not None else None,
                      c2f=dict(c2f_overrides or {}))
+    from data.workers import uses_ray
+
+    if uses_ray(workers, address):
+        if workcell is not None or on_tick is not None:
+            raise ValueError("a workcell builder or on_tick runs in this process only (workers=1, no address)")
+        return evaluate_workers(specs, predictor_spec, cfg, workers=workers, address=address, on_trial=on_trial,
+                                cancel=cancel)
     return evaluate(specs, predictor, cfg, on_trial=on_trial, on_tick=on_tick, cancel=cancel, workcell=workcell)
 
 

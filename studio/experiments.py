@@ -157,11 +157,12 @@ def plot(name: str, title: str, variants: list[dict], path: Path) -> None:
 
 
 def run_experiment(name: str, *, trials: int | None = None, checkpoint: str | None = None,
-                   data: str = "runs/pretrain_data", train_steps: int = 1500, log: Callable = print) -> dict:
+                   data: str = "runs/pretrain_data", train_steps: int = 1500, log: Callable = print,
+                   workers: int = 1, ray_address: str | None = None) -> dict:
     from data.recipes import expand_objects
     from policy.rollout import PolicyPredictor
     from policy.checkpoint import DEFAULT_CHECKPOINT, load_checkpoint
-    from policy.evaluate import markdown_table, run_eval
+    from policy.evaluate import PredictorSpec, markdown_table, run_eval
 
     if name not in EXPERIMENTS:
         raise KeyError(f"unknown experiment {name!r}; one of {sorted(EXPERIMENTS)}")
@@ -181,7 +182,8 @@ def run_experiment(name: str, *, trials: int | None = None, checkpoint: str | No
             pred = PolicyPredictor(pol, ddim_steps=v.ddim_steps, seed=exp.seed)
         rows, tr = run_eval(expand_objects(v.objects.split(",")), n, controller=v.controller, predictor=pred,
                             seed=exp.seed, perturb=v.perturb, offset_cm=v.offset_cm, clearance_mm=v.clearance_mm,
-                            distractors=v.distractors, c2f_overrides=v.c2f)
+                            distractors=v.distractors, c2f_overrides=v.c2f, workers=workers, address=ray_address,
+                            predictor_spec=PredictorSpec(str(ck or DEFAULT_CHECKPOINT), ddim_steps=v.ddim_steps))
         val = _checkpoint_val(ck) if v.controller != "oracle" else None
         results.append({"label": v.label, "objects": rows, "trials": tr, "checkpoint": ck, "val": val,
                         "variant": {k: getattr(v, k) for k in v.__dataclass_fields__}, "wall_s": round(time.time() - t1, 1)})

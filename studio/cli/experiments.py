@@ -21,8 +21,21 @@ def cmd_experiment(a) -> int:
             print(f"{k:22s} {e.title}")
         print(f"{'finetune':22s} Fine-tuning of the objects below 9/10 in zero_shot (Table III)")
         return 0
-    out = run_experiment(a.name, trials=a.trials, checkpoint=a.checkpoint, data=a.data,
-                         train_steps=a.train_steps or 1500, log=log)
+    from contextlib import nullcontext
+
+    from data.workers import WorkerError, cluster, uses_ray
+    from studio.cli.common import die
+    from studio.cli.policy import workers_check
+
+    workers_check(a)
+    try:
+        # One Ray connection for all the variants' evaluations (each starts its own actors).
+        with cluster(a.workers, a.ray_address) if uses_ray(a.workers, a.ray_address) else nullcontext():
+            out = run_experiment(a.name, trials=a.trials, checkpoint=a.checkpoint, data=a.data,
+                                 train_steps=a.train_steps or 1500, log=log, workers=a.workers,
+                                 ray_address=a.ray_address)
+    except WorkerError as e:
+        die(str(e), 1)
     print(json.dumps({"experiment": a.name, "json": str(OUT / f"{a.name}.json"),
                       "variants": {v["label"]: f"{sum(r['successes'] for r in v['objects'])}/"
                                    f"{sum(r['trials'] for r in v['objects'])}" for v in out["variants"]}}))
@@ -42,4 +55,7 @@ def register(sub, groups) -> None:
                    help="training steps per ablation checkpoint (default 1500; finetune: FinetuneConfig's)")
     s.add_argument("--yaw-weight", type=float, default=None,
                    help="finetune: weight of the Δψ loss term (default: FinetuneConfig's)")
+    from studio.cli.policy import worker_flags
+
+    worker_flags(s)     # the evaluations' trials on Ray workers (not the finetune table)
     s.set_defaults(fn=cmd_experiment)
