@@ -70,6 +70,17 @@ class _Op:
     fn: Callable
     mutating: bool       # drives the robot / scene: needs control
     live_ok: bool        # may run while an insertion runs
+    rec_ok: bool = True  # may run while a recording runs
+    stop: bool = False   # a stop: accepted from every client at any time, never refused
+    what: str = ""       # the action in plain words, for refusals ("change the scene")
+
+
+def goal_dict(g) -> dict | None:
+    """A GoalRecord for the front ends: its fields plus `seated` (the plug was seated when
+    it was registered; the file calls it `inserted`)."""
+    if g is None:
+        return None
+    return {**g.to_dict(), "seated": bool(g.inserted)}
 
 
 class _Abort(Exception):
@@ -84,7 +95,7 @@ class StudioApp:
 
         self.cfg = cfg
         self.store = store or Store(cfg.data_dir)
-        self.jobs = JobManager()
+        self.jobs = JobManager(self.store.root / "jobs")     # job.json per job: jobs outlive the server
         self.listeners: list[Any] = []
         self._q: queue.Queue[Command] = queue.Queue()
         self._ops: dict[str, _Op] = {}
@@ -104,10 +115,15 @@ class StudioApp:
         self.goal = None                 # data.goal.GoalRecord | None
         self.mode = "idle"               # idle | teleop | rollout
         self.target: np.ndarray | None = None
+        self.target_source: str | None = None    # who set the teleop target: gizmo | typed | jog | panel | api
+        self._gizmo_sync_at = 0.0                # next snap of the gizmo to the TCP (monotonic s)
+        self._gizmo_cmd_at = 0.0                 # last gizmo-sourced target (monotonic s)
+        self._gizmo_settled = True
         self.speed = 0.05                # teleop m/s
         self.limits = dict(DEFAULT_LIMITS)
         self.recorder = None             # data.collect.Collector | None
         self.rec: dict = {"active": False}
+        self.relabel_undo: dict[str, list] = {}   # dataset -> [(episode id, previous override | None)]
         self.rollout = None
         self.run: dict = {"status": "idle", "ticks": []}
         self._abort = False
@@ -189,7 +205,7 @@ class StudioApp:
         next_tick = time.perf_counter()
         while not self._stop.is_set():
             self._drain(max(0.0, next_tick - time.perf_counter()))
-            if self.mode == "rollout":
+            if self.rollout is not None:
                 self._rollout_step()
                 next_tick = time.perf_counter()
                 continue
@@ -204,28 +220,25 @@ class StudioApp:
                 next_tick = now
             self._publish()
 
-    def _drain(self, timeout: float, live_only: bool = False) -> None:
+    def _drain(self, timeout: float) -> None:
         try:
             cmd = self._q.get(timeout=timeout) if timeout > 0 else self._q.get_nowait()
         except queue.Empty:
             return
         for _ in range(50):
-            self._execute(cmd, live_only)
+            self._execute(cmd)
             try:
                 cmd = self._q.get_nowait()
             except queue.Empty:
                 return
 
-    def _execute(self, cmd: Command, live_only: bool = False) -> None:
+    def _execute(self, cmd: Command) -> None:
         op = self._ops[cmd.op]
         self.stats["commands"] += 1
         if cmd.future.done():
             return
         try:
-            if live_only and not op.live_ok:
-                raise Conflict(f"an insertion is running; stop it before {cmd.op!r}")
-            if op.mutating:
-                self._claim(cmd.client)
+            self._gate(cmd, op)
             args = dict(cmd.args)
             if cmd.op in ("take_control", "release_control"):
                 args["client"] = cmd.client
@@ -246,6 +259,32 @@ class StudioApp:
         else:
             cmd.future.set_exception(err)
 
+    # ------------------------------------------------------------ the one gate
+    def _gate(self, cmd: Command, op: _Op) -> None:
+        """Every command, from every front end and on every drain (the main loop's and the
+        insertion hook's), is checked here against the studio's state before it runs:
+        stops always pass; nothing that changes the scene, the goal or the arm runs under
+        an insertion or a recording; moving things needs the control lease; dataset edits
+        wait for a job writing into that dataset. Refusals are 409 in plain words."""
+        if op.stop:
+            return
+        what = op.what or cmd.op
+        if self.rollout is not None and not op.live_ok:
+            raise Conflict(f"An insertion is running, so the studio cannot {what} now. "
+                           "Wait for it to end or press Stop insertion (POST /api/run/stop), then try again.")
+        if self.recorder is not None and not op.rec_ok:
+            raise Conflict(f"A recording is running into '{self.rec.get('dataset')}', so the studio cannot "
+                           f"{what} now (it would spoil the episode's labels). Stop the recording first.")
+        if cmd.op in ("ds_delete", "ds_undo", "ds_relabel", "ds_relabel_undo"):
+            ds = cmd.args.get("dataset")
+            for j in self.jobs.list():
+                if j.state in ("queued", "running") and ds is not None and (
+                        j.params.get("dataset") == ds or ds in (j.params.get("datasets") or [])):
+                    raise Conflict(f"The {j.kind} job {j.id} is {j.state} on dataset '{ds}'; "
+                                   "wait for it to finish or cancel it before editing that dataset.")
+        if op.mutating:
+            self._claim(cmd.client)
+
     # ------------------------------------------------------------ control lease
     def _claim(self, client: str) -> None:
         now = time.monotonic()
@@ -253,8 +292,9 @@ class StudioApp:
         if d is None or d[0] == client or now - d[1] > CONTROL_IDLE_S:
             self._driver = (client, now)
             return
-        raise Conflict(f"{d[0]} is driving (idle {now - d[1]:.0f} s); take control first "
-                       f"(it lapses after {CONTROL_IDLE_S:.0f} s idle)")
+        raise Conflict(f"Another client ({d[0]}) is driving the robot (idle {now - d[1]:.0f} s). "
+                       f"Press Take control (Teleop) or POST /api/control/take; control also lapses "
+                       f"after {CONTROL_IDLE_S:.0f} s idle.")
 
     # --------------------------------------------------------------- building
     def _resolve_object_arg(self, name_or_path: str):
@@ -273,6 +313,8 @@ class StudioApp:
             self._rec_stop()
         wc = Workcell(spec, WorkcellConfig(**self.camera), seed=seed)
         if self.wc is not None:
+            # health's sim clock (t_sim_total) never runs back when a new Workcell starts at 0
+            self.stats["t_sim_done"] = self.stats.get("t_sim_done", 0.0) + float(self.wc.data.time)
             self.wc.close()
         self.wc, self.spec, self.scene_seed = wc, spec, int(seed)
         self.scene_info = wc.randomize(np.random.default_rng(seed))
@@ -332,6 +374,7 @@ class StudioApp:
         self.stats["ticks"] += 1
 
     def _publish(self, force: bool = False) -> None:
+        self.heartbeat = time.monotonic()      # the loop is alive (read by /api/health's watchdog)
         now = time.perf_counter()
         if not force and now < self._next_scene_pub:
             return
@@ -347,7 +390,25 @@ class StudioApp:
         self.stats["scene_pubs"] += 1
         for ls in self.listeners:
             self._notify(ls, "on_frame", self.wc, images)
+        self._gizmo_follow()
         self._refresh_snapshot()
+
+    def _gizmo_follow(self) -> None:
+        """Keep the page's gizmo on the measured TCP (listeners' on_teleport) while the arm
+        moves towards a target that did not come from the gizmo (5 Hz), and once after a
+        gizmo drag has rested (its command arrived 1 s ago, or 3 s without a new one): a
+        clamped or unreachable target would otherwise leave the gizmo off the gripper."""
+        if self.mode != "teleop" or self.target is None:
+            return
+        now = time.monotonic()
+        if self.target_source != "gizmo":
+            if now >= self._gizmo_sync_at:
+                self._gizmo_sync_at = now + 0.2
+                self._move_listeners()
+        elif not self._gizmo_settled and (now - self._gizmo_cmd_at > 3.0 or (
+                now - self._gizmo_cmd_at > 1.0 and np.allclose(self.wc.p_cmd, self.target, atol=1e-6))):
+            self._gizmo_settled = True
+            self._move_listeners()
 
     def _refresh_snapshot(self) -> None:
         if self.wc is None:
@@ -371,8 +432,9 @@ class StudioApp:
             "n_distractors": wc.n_distractors, "mode": self.mode,
             "camera": wc.cfg.camera(),
             "target": None if self.target is None else [round(float(x), 6) for x in self.target],
+            "target_source": self.target_source,
             "speed": self.speed, "limits": {k: list(v) for k, v in self.limits.items()},
-            "goal": None if self.goal is None else self.goal.to_dict(),
+            "goal": goal_dict(self.goal),
             "recording": dict(self.rec), "policy": dict(self.policy),
             "run": {k: v for k, v in self.run.items() if k != "ticks"} | {"n_ticks": len(self.run["ticks"])},
             "telemetry": {"last_tick": last, "live": live},
@@ -384,22 +446,22 @@ class StudioApp:
 
     # ================================================================== ops
     def _register_ops(self) -> None:
-        def op(name, fn, mutating=True, live_ok=False):
-            self._ops[name] = _Op(fn, mutating, live_ok)
+        def op(name, fn, mutating=True, live_ok=False, rec_ok=True, stop=False, what=""):
+            self._ops[name] = _Op(fn, mutating, live_ok, rec_ok, stop, what)
 
         op("state", lambda: self.snapshot(), mutating=False, live_ok=True)
         op("attach", self._op_attach, mutating=False, live_ok=True)
-        op("scene", self._op_scene)
-        op("reset", self._op_reset)
-        op("distractors", self._op_distractors)
-        op("goal", self._op_goal)
-        op("teleop_target", self._op_teleop_target)
-        op("teleop_stop", self._op_teleop_stop, live_ok=True)
-        op("teleop_settings", self._op_teleop_settings)
-        op("rec_start", self._op_rec_start)
+        op("scene", self._op_scene, rec_ok=False, what="change the scene")
+        op("reset", self._op_reset, rec_ok=False, what="reset the arm")
+        op("distractors", self._op_distractors, rec_ok=False, what="move the distractors")
+        op("goal", self._op_goal, rec_ok=False, what="register a goal")
+        op("teleop_target", self._op_teleop_target, what="move the arm")
+        op("teleop_stop", self._op_teleop_stop, stop=True)
+        op("teleop_settings", self._op_teleop_settings, what="change the teleop settings")
+        op("rec_start", self._op_rec_start, what="start a recording")
         op("rec_stop", self._op_rec_stop, live_ok=True)
-        op("insert", self._op_insert)
-        op("run_stop", self._op_run_stop, live_ok=True)
+        op("insert", self._op_insert, rec_ok=False, what="start an insertion")
+        op("run_stop", self._op_run_stop, stop=True)
         op("snapshot_scene", self._op_snapshot_scene, mutating=False, live_ok=True)
         op("policy_ready", self._op_policy_ready, mutating=False, live_ok=True)
         op("load_policy", self._op_load_policy, mutating=False, live_ok=True)
@@ -430,7 +492,7 @@ class StudioApp:
         return {"object": self.spec.name, "split": self.spec.split, "symmetry": wc.symmetry,
                 "seed": self.scene_seed, "socket_pose": [float(x) for x in wc.socket_pose],
                 "n_distractors": wc.n_distractors, "clearance_mm": wc.spec.socket.clearance_mm,
-                "depth_mm": wc.spec.socket.depth_mm, "goal": None if self.goal is None else self.goal.to_dict()}
+                "depth_mm": wc.spec.socket.depth_mm, "goal": goal_dict(self.goal)}
 
     def _op_reset(self) -> dict:
         """Arm back 8 cm above the hole, at rest; the scene stays."""
@@ -452,13 +514,24 @@ class StudioApp:
             self._notify(ls, "on_teleport", self.wc)
 
     # --------------------------------------------------------------- goal
-    def _op_goal(self, mode: str = "current", seed: int | None = None) -> dict:
+    def _op_goal(self, mode: str = "current", seed: int | None = None, force: bool = False) -> dict:
         """Register p_goal: 'current' = the measured TCP pose now; 'auto' = scripted
-        guided insertion, then the seated pose. Returns the GoalRecord and its error."""
+        guided insertion, then the seated pose. Returns the GoalRecord and its error.
+
+        'current' needs the plug seated in the socket (a goal above the hole would label
+        every later frame wrongly); force=True registers it anyway, marked `seated: false`
+        in the answer and (as `inserted: false`) in the goal file, with a warning."""
         from data.goal import register_auto, register_current
 
+        if not isinstance(force, bool):
+            raise BadRequest("force must be true or false")
         if mode == "current":
             g = register_current(self.wc)
+            if not g.inserted and not force:
+                dz = (float(self.wc.tcp_pose()[2]) - float(self.wc.goal_true()[2])) * 1000.0
+                raise Conflict(f"The plug is not seated in the socket (the TCP is {dz:.1f} mm above the seated "
+                               "height), so this pose is not a goal. Mate plug and socket first (Teleop), use "
+                               "Register goal (auto), or register anyway (force: true) to keep an unseated goal.")
         elif mode == "auto":
             rng = np.random.default_rng(self.scene_seed if seed is None else seed)
             self._stop_motion()
@@ -472,7 +545,10 @@ class StudioApp:
             raise BadRequest(f"mode must be 'current' or 'auto', got {mode!r}")
         self.goal = g
         g.save(self.store.goal_path(self.spec.name))
-        return g.to_dict()
+        out = goal_dict(g)
+        if not g.inserted:
+            out["warning"] = "registered anyway: the plug was not seated, labels use this unseated pose"
+        return out
 
     def _stop_motion(self) -> None:
         self.mode = "idle"
@@ -486,10 +562,12 @@ class StudioApp:
             out[i] = min(max(out[i], lim[k][0]), lim[k][1])
         return out, bool(np.any(np.abs(out - pose) > 1e-12))
 
-    def _op_teleop_target(self, pose, speed: float | None = None) -> dict:
-        """Move the TCP towards pose (x, y, z, psi) m / rad at `speed` m/s (IK, bounded)."""
-        if self.mode == "rollout":
-            raise Conflict("an insertion is running")
+    def _op_teleop_target(self, pose, speed: float | None = None, source: str = "api") -> dict:
+        """Move the TCP towards pose (x, y, z, psi) m / rad at `speed` m/s (IK, bounded).
+        source: who sent it ("gizmo" for a drag of the page's gizmo; any other source makes
+        the page snap its gizmo to the measured TCP while the arm moves)."""
+        if not isinstance(source, str) or not source or len(source) > 32:
+            raise BadRequest("source must be a short name (gizmo, typed, jog, panel, api)")
         p = np.array([finite(v, f"pose[{i}]") for i, v in enumerate(pose)], dtype=float)
         if p.shape != (4,):
             raise BadRequest("pose must be 4 numbers (x, y, z, psi) in m / rad")
@@ -502,13 +580,20 @@ class StudioApp:
         p, _ = self._clamp(p)
         self.target = p
         self.mode = "teleop"
+        self.target_source = source
+        if source == "gizmo":
+            self._gizmo_cmd_at, self._gizmo_settled = time.monotonic(), False
+        else:
+            self._gizmo_sync_at = 0.0          # snap the gizmo now, and while the arm moves
         return {"target": p.tolist(), "clamped": clamped, "speed": self.speed}
 
     def _op_teleop_stop(self) -> dict:
-        """Halt: hold the current command, drop the target."""
-        self._stop_motion()
+        """Emergency stop (any client, any time): hold the measured pose, drop the target,
+        abort a running insertion (it ends as 'aborted' on its next control tick)."""
         if self.rollout is not None:
-            self._abort = True
+            self._abort = True          # the insertion ends itself and resets the mode
+            return {"tcp_pose": self.wc.tcp_pose().tolist(), "run": "stopping"}
+        self._stop_motion()
         self.wc.p_cmd = self.wc.tcp_pose()
         self._move_listeners()
         return {"tcp_pose": self.wc.tcp_pose().tolist()}
@@ -549,7 +634,9 @@ class StudioApp:
             if not isinstance(t, str) or not t.strip() or len(t) > 64:
                 raise BadRequest(f"tags must be non-empty strings (<= 64 chars), got {t!r}")
         out = self.store.dataset_dir(name, create=True)
-        cfg = CollectConfig(hz=15.0, tags=["teleop", *tags])
+        # One recording is one episode (its success label belongs to the whole attempt),
+        # not 30-s files as for the sweeps.
+        cfg = CollectConfig(hz=15.0, tags=["teleop", *tags], episode_samples=10**7)
         self.recorder = Collector(self.wc, out, "wiggle", self.goal, seed=self.scene_seed, cfg=cfg)
         self.recorder.resync()
         self.rec = {"active": True, "dataset": name, "samples": 0, "started_wall": time.time(),
@@ -619,7 +706,7 @@ class StudioApp:
             # A policy only makes sense on the views it was trained on: rebuild the same
             # scene with its cameras (between insertions; during one, at the next scene).
             self.camera = dict(predictor.camera)
-            if self.mode != "rollout":
+            if self.rollout is None:
                 self._build(self.spec, self.scene_seed)
         return dict(self.policy)
 
@@ -648,8 +735,8 @@ class StudioApp:
         possible). The scene (socket) is not re-randomised, so the goal stays valid."""
         from policy.rollout import CONTROLLERS, RolloutConfig
 
-        if self.mode == "rollout":
-            raise Conflict("an insertion is already running")
+        if self.rollout is not None:
+            raise Conflict("An insertion is already running; wait for it to end or press Stop insertion.")
         if controller not in CONTROLLERS:
             raise BadRequest(f"controller must be one of {CONTROLLERS}, got {controller!r}")
         if controller != "oracle" and self._predictor is None:
@@ -697,10 +784,10 @@ class StudioApp:
         if r["speed"] > 0:
             ahead = (float(self.wc.data.time) - r["_t0_sim"]) / r["speed"] - (time.perf_counter() - r["_t0_wall"])
             while ahead > 0.002 and not self._abort:
-                self._drain(min(ahead, 0.02), live_only=True)
+                self._drain(min(ahead, 0.02))
                 ahead = (float(self.wc.data.time) - r["_t0_sim"]) / r["speed"] - (time.perf_counter() - r["_t0_wall"])
         else:
-            self._drain(0.0, live_only=True)
+            self._drain(0.0)
         self._publish()
         if self._abort or self._stop.is_set():
             raise _Abort()
@@ -711,6 +798,8 @@ class StudioApp:
         ro = self.rollout
         status = None
         try:
+            if self._abort:               # stopped between two controller iterations
+                raise _Abort()
             tick = ro.iterate()
             td = asdict(tick)
             self.run["ticks"].append(td)

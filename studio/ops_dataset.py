@@ -140,29 +140,95 @@ def ds_undo(app, dataset: str) -> dict:
             raise Conflict(str(e)) from None
 
 
-def ds_relabel(app, dataset: str, episodes=None, clear: bool = False) -> dict:
+#: A goal "of the same socket placement" as an episode's: the episode's recorded goal and
+#: the current one agree within these (re-registrations of one placement differ by < 2 mm;
+#: another seed moves the socket by centimetres).
+PLACEMENT_TOL_MM = 5.0
+PLACEMENT_TOL_DEG = 3.0
+
+
+def _placement_gap(p_file, p_goal, symmetry: int) -> tuple[float, float]:
+    """(position mm, yaw deg) between two goals (4,) m / rad world; yaw wrapped by symmetry."""
+    import math
+
+    d = np.asarray(p_goal, float) - np.asarray(p_file, float)
+    period = 2 * math.pi / max(int(symmetry), 1)
+    dyaw = 0.0 if symmetry == 0 else abs(math.remainder(float(d[3]), period))
+    return float(np.linalg.norm(d[:3]) * 1000.0), math.degrees(dyaw)
+
+
+def ds_relabel(app, dataset: str, episodes=None, clear: bool = False, override: bool = False) -> dict:
     """Relabel episodes against the current registered goal (a goal override in the index).
 
-    episodes: ids, or None for every live episode of the current object. clear=True drops
-    the overrides (back to the goal each file recorded)."""
+    episodes: ids, or None for every live episode of the current object. Only episodes
+    recorded at this socket placement are relabelled (their file's goal within
+    PLACEMENT_TOL_MM / _DEG of the current goal); others are refused (409) unless
+    override=True, which relabels them with a warning. clear=True drops the overrides
+    (back to the goal each file recorded). The batch can be undone (`ds_relabel_undo`)."""
+    if not isinstance(override, bool) or not isinstance(clear, bool):
+        raise BadRequest("clear and override must be true or false")
     with _index(app, dataset) as idx:
         if episodes is None:
-            ids = [r.episode_id for r in idx.episodes(object=app.spec.name)]
+            rows = idx.episodes(object=app.spec.name)
         else:
-            ids = _ids(episodes)
-            for e in ids:
-                r = _known(idx, e)
+            rows = [_known(idx, e) for e in _ids(episodes)]
+            for r in rows:
                 if not clear and r.object != app.spec.name:
-                    raise Conflict(f"episode {e} is of object {r.object!r}, the current goal is for {app.spec.name!r}")
+                    raise Conflict(f"Episode {r.episode_id[:8]} is of object '{r.object}' but the current goal is "
+                                   f"for '{app.spec.name}'; load '{r.object}' and its goal to relabel it.")
+        ids = [r.episode_id for r in rows]
+        previous = [(r.episode_id, None if r.goal_override is None else [float(x) for x in r.goal_override])
+                    for r in rows]
         if clear:
             idx.clear_goal(ids)
+            app.relabel_undo[dataset] = previous
             return {"cleared": ids}
         if app.goal is None:
-            raise Conflict("register a goal first")
+            raise Conflict("Register a goal first: a relabel recomputes the labels against the current goal.")
+        g = np.asarray(app.goal.p_goal, float)
+        far = []
+        for r in rows:
+            mm, dg = _placement_gap(r.p_goal_file, g, r.symmetry)
+            if mm > PLACEMENT_TOL_MM or dg > PLACEMENT_TOL_DEG:
+                far.append((r.episode_id, mm, dg))
+        if far and not override:
+            e, mm, dg = far[0]
+            raise Conflict(f"{len(far)} of {len(rows)} episodes were recorded at another socket placement "
+                           f"(episode {e[:8]}: its goal is {mm:.1f} mm / {dg:.1f}° from the current goal); "
+                           "relabelling them would make their labels wrong. Load that scene's seed and goal, "
+                           "or relabel with override (marked in the answer).")
         if ids:
-            idx.set_goal(ids, np.asarray(app.goal.p_goal), note=f"studio relabel, goal error {app.goal.error_mm} mm")
-        return {"relabelled": ids, "p_goal": app.goal.p_goal}
+            idx.set_goal(ids, g, note=f"studio relabel, goal error {app.goal.error_mm} mm"
+                                        + (", override across socket placements" if far else ""))
+        app.relabel_undo[dataset] = previous
+        out = {"relabelled": ids, "p_goal": app.goal.p_goal}
+        if far:
+            out["warning"] = (f"{len(far)} episodes relabelled across socket placements "
+                              f"(up to {max(f[1] for f in far):.1f} mm away); undo restores their labels")
+            out["other_placement"] = [f[0] for f in far]
+        return out
+
+
+def ds_relabel_undo(app, dataset: str) -> dict:
+    """Undo the last relabel (or clear) of this dataset: every episode back to its previous
+    goal override (or none)."""
+    batch = app.relabel_undo.get(dataset)
+    if not batch:
+        raise Conflict(f"Nothing to undo: no relabel of '{dataset}' since the studio started.")
+    with _index(app, dataset) as idx:
+        for eid, prev in batch:
+            try:
+                idx.get(eid)
+            except ValueError:
+                continue                    # purged since: nothing to restore
+            if prev is None:
+                idx.clear_goal([eid])
+            else:
+                idx.set_goal([eid], np.asarray(prev), note="studio relabel undo")
+    del app.relabel_undo[dataset]
+    return {"restored": [e for e, _ in batch]}
 
 
 OPS = {"ds_list": ds_list, "ds_episodes": ds_episodes, "ds_frame": ds_frame, "ds_jpeg": ds_jpeg,
-       "ds_tag": ds_tag, "ds_delete": ds_delete, "ds_undo": ds_undo, "ds_relabel": ds_relabel}
+       "ds_tag": ds_tag, "ds_delete": ds_delete, "ds_undo": ds_undo, "ds_relabel": ds_relabel,
+       "ds_relabel_undo": ds_relabel_undo}

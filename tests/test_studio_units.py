@@ -97,3 +97,94 @@ def test_commands_refuse_bad_input(app):
         app.call("rec_start", "web-4")         # no goal yet
     with pytest.raises(NotFound):
         app.submit("no_such_op")
+
+
+def _wait_run_end(app, timeout=60.0):
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        run = app.snapshot()["run"]
+        if run["status"] != "running":
+            return run
+        time.sleep(0.05)
+    raise AssertionError(f"run still running after {timeout} s: {run}")
+
+
+def test_gate_refuses_scene_and_goal_during_a_run_and_any_client_stops_it(app):
+    """Issue 18 §1/§3: the one gate, whatever drain runs the command; stop from anyone."""
+    app.call("take_control", "api")
+    app.call("insert", "api", controller="oracle", speed=0.5, max_iters=40)
+    time.sleep(0.3)
+    for _ in range(10):                       # both drains (between and during iterations)
+        with pytest.raises(Conflict, match="insertion is running"):
+            app.call("scene", "api")
+        with pytest.raises(Conflict, match="insertion is running"):
+            app.call("goal", "api", mode="current", force=True)
+        time.sleep(0.05)
+    assert app.snapshot()["run"]["status"] == "running"
+    # a browser that does not drive stops the API's run
+    app.call("teleop_stop", "web-99")
+    run = _wait_run_end(app, 20)
+    snap = app.snapshot()
+    assert run["status"] == "aborted" and snap["mode"] == "idle" and app.rollout is None
+    app.call("insert", "api", controller="oracle", speed=0.5)
+    time.sleep(0.2)
+    assert app.call("run_stop", "web-98")["status"] == "stopping"
+    assert _wait_run_end(app, 20)["status"] == "aborted"
+    app.call("scene", "api", seed=0)          # accepted again once the run ended
+
+
+def test_unseated_current_goal_refused_or_marked(app):
+    app.call("take_control", "api")
+    app.call("reset", "api")                  # 8 cm above the hole
+    with pytest.raises(Conflict, match="not seated"):
+        app.call("goal", "api", mode="current")
+    g = app.call("goal", "api", mode="current", force=True)
+    assert g["seated"] is False and g["inserted"] is False and "warning" in g
+    assert app.snapshot()["goal"]["seated"] is False
+    g = app.call("goal", "api", mode="auto")
+    assert g["seated"] is True and "warning" not in g
+    assert app.call("goal", "api", mode="current")["seated"] is True     # still seated after auto
+
+
+def test_relabel_refused_across_socket_placements_and_undone(app, tmp_path):
+    """An episode recorded at seed 0's socket, relabelled against seed 1's goal: refused;
+    with override it moves (warned) and the undo brings the labels back."""
+    app.call("take_control", "api")
+    app.call("scene", "api", object="rectangle", seed=0)
+    app.call("goal", "api", mode="auto")
+    app.call("rec_start", "api", dataset="placements")
+    time.sleep(1.0)
+    app.call("rec_stop", "api")
+    eid = app.call("ds_episodes", "api", dataset="placements")[0]["id"]
+    before = app.call("ds_frame", "api", dataset="placements", episode=eid, index=1)["delta_p"]
+    app.call("goal", "api", mode="auto")          # same placement, re-registered: allowed
+    app.call("ds_relabel", "api", dataset="placements", episodes=[eid])
+    app.call("ds_relabel_undo", "api", dataset="placements")
+    app.call("scene", "api", seed=1)
+    app.call("goal", "api", mode="auto")
+    with pytest.raises(Conflict, match="another socket placement"):
+        app.call("ds_relabel", "api", dataset="placements", episodes=[eid])
+    with pytest.raises(Conflict, match="another socket placement"):
+        app.call("ds_relabel", "api", dataset="placements")          # all of the object
+    r = app.call("ds_relabel", "api", dataset="placements", episodes=[eid], override=True)
+    assert r["other_placement"] == [eid] and "warning" in r
+    moved = app.call("ds_frame", "api", dataset="placements", episode=eid, index=1)["delta_p"]
+    assert np.linalg.norm(np.subtract(moved, before)[:3]) > 0.01
+    app.call("ds_relabel_undo", "api", dataset="placements")
+    assert app.call("ds_frame", "api", dataset="placements", episode=eid, index=1)["delta_p"] == before
+    with pytest.raises(Conflict, match="Nothing to undo"):
+        app.call("ds_relabel_undo", "api", dataset="placements")
+
+
+def test_gizmo_drag_is_anchored_on_the_tcp_at_grab():
+    """A gizmo left 110 mm away from the gripper: a 5 mm drag commands 5 mm, not a jump."""
+    from web_panels.teleop import GizmoAnchor
+
+    a = GizmoAnchor()
+    tcp = [0.56, -0.06, 0.16, 0.2]
+    stale = [0.50, 0.02, 0.20, 0.0]                    # where the gizmo was left
+    assert a.target("start", stale, tcp) == pytest.approx(tcp)
+    t = a.target("update", [0.505, 0.02, 0.20, 0.1], [0.0, 0.0, 0.0, 0.0])   # TCP at grab is kept
+    assert t == pytest.approx([0.565, -0.06, 0.16, 0.3])
+    t = a.target("end", [0.505, 0.02, 0.21, 0.1], tcp)
+    assert t == pytest.approx([0.565, -0.06, 0.17, 0.3]) and a.grab is None
