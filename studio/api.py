@@ -2,15 +2,18 @@
 
 A third front end of the same commands as the browser panels and the CLI: every handler
 validates its input (pydantic: wrong types, NaN/inf, out-of-range numbers, unknown fields
-→ 422; malformed names and path-like objects → 400; unknown things → 404; "not now"
-→ 409) and then puts one command on the sim thread's queue (`StudioApp.call`) or asks
-the job manager. Nothing here touches the simulation.
+→ 422; malformed names, path-like objects and bad job params → 400; unknown things → 404;
+"not now" → 409) and then puts one command on the sim thread's queue (`StudioApp.call`) or
+asks the job system (`studio.jobs`). Nothing here touches the simulation.
 
 Units: metres and radians (poses are ``(x, y, z, psi)`` of the TCP in the world frame, z
 up); Δp in the current TCP yaw frame; ``*_mm_deg`` fields repeat them in mm / degrees.
 
-Auth: when the server is bound to a non-loopback address a token is required on every
-request, as ``Authorization: Bearer TOKEN`` or ``?token=TOKEN``.
+Every request first passes `Gate` (docs/SECURITY.md): the Host and Origin checks of
+`studio.security` (403: another site's page, DNS rebinding), a JSON content type or an
+``X-Studio-Client`` header on state-changing requests (415), the body size limit (413),
+and, when the server is bound to a non-loopback address, the token, as
+``Authorization: Bearer TOKEN`` or ``?token=TOKEN`` (401).
 """
 from __future__ import annotations
 
@@ -18,22 +21,34 @@ import asyncio
 import hmac
 import json
 import math
+import time
 from typing import Annotated, Any, Literal
+from urllib.parse import parse_qs
 
-from fastapi import FastAPI, Path as PathParam, Query, Request
+from fastapi import APIRouter, FastAPI, Path as PathParam, Query, Request
 from fastapi.concurrency import run_in_threadpool
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse, Response, StreamingResponse
 from pydantic import BaseModel, ConfigDict, Field
+from starlette.datastructures import Headers
+from starlette.exceptions import HTTPException
 
 from studio.app import DEFAULT_LIMITS, MAX_TELEOP_SPEED, StudioApp
 from studio.errors import StudioError
+from studio.jobs import KINDS, STATES, rerun_job, submit_job
+from studio.security import OriginPolicy
+
+MAX_BODY_BYTES = 1 << 20      # 1 MiB: the largest body is an object file (<= 200 kB of TOML)
+SIM_STALL_S = 5.0             # /api/health: no sim loop iteration for this long = stalled
+MAX_ERRORS_LISTED = 20
 
 Finite = Annotated[float, Field(allow_inf_nan=False)]
 Name = Annotated[str, Field(pattern=r"^[a-z0-9][a-z0-9_-]{0,63}$", description="[a-z0-9][a-z0-9_-]{0,63}")]
 EpisodeId = Annotated[str, PathParam(pattern=r"^[0-9a-fA-F-]{1,64}$")]
 DatasetName = Annotated[str, PathParam(pattern=r"^[a-z0-9][a-z0-9_-]{0,63}$")]
 Seed = Annotated[int, Field(ge=0, le=2**31 - 1)]
+JobId = Annotated[str, PathParam(max_length=64)]
+Index = Annotated[int, PathParam(ge=0, le=10**9)]
 Tag = Annotated[str, Field(min_length=1, max_length=64, pattern=r"\S")]
 
 
@@ -58,6 +73,7 @@ class ObjectReq(_Req):
 class GoalReq(_Req):
     mode: Literal["current", "auto"] = "current"
     seed: Seed | None = None
+    force: bool = Field(False, description="'current' with the plug not seated: register anyway (marked seated: false)")
 
 
 _L = DEFAULT_LIMITS
@@ -84,7 +100,7 @@ class RecordReq(_Req):
 
 
 class JobReq(_Req):
-    kind: Literal["sweep", "train", "finetune", "eval"]
+    kind: Literal[KINDS]
     params: dict[str, Any] = Field(default_factory=dict, description="per kind; see docs/STUDIO.md")
 
 
@@ -114,6 +130,7 @@ class RelabelReq(_Req):
     episodes: Annotated[list[Annotated[str, Field(pattern=r"^[0-9a-fA-F-]{1,64}$")]] | None,
                         Field(max_length=1000, description="null: every episode of the current object")] = None
     clear: bool = False
+    override: bool = Field(False, description="relabel episodes recorded at another socket placement (warned)")
 
 
 def _jsonable(x):
@@ -136,26 +153,99 @@ def _jsonable(x):
     return x
 
 
-def create_api(app: StudioApp, token: str | None = None) -> FastAPI:
+class Detail(BaseModel):
+    detail: Any = Field(description="why the request was refused")
+
+
+_WHY = {400: "bad input (a name, a job parameter, a value the command refuses)", 401: "token required",
+        403: "foreign Host or Origin (another site's page, DNS rebinding)", 404: "unknown object / dataset / "
+        "episode / job / checkpoint", 409: "not now (no goal yet, another client drives, busy, exists)",
+        413: "request body over the size limit", 415: "state-changing request without a JSON content type "
+        "or an X-Studio-Client header", 422: "wrong types, NaN / inf, out-of-range numbers, unknown fields",
+        429: "too many jobs waiting", 503: "the simulation is busy or stalled"}
+
+
+def errors(*codes: int) -> dict:
+    """OpenAPI `responses` for the refusals a route really gives."""
+    return {c: {"model": Detail, "description": _WHY[c]} for c in codes}
+
+
+class _TooLarge(HTTPException):
+    def __init__(self):
+        super().__init__(413, f"request body over {MAX_BODY_BYTES} bytes")
+
+
+class Gate:
+    """ASGI middleware in front of every route: Host / Origin / content type
+    (`studio.security.OriginPolicy`), the token, and the body size limit (the
+    Content-Length is checked before anything is read, a streamed body as it arrives)."""
+
+    def __init__(self, app, policy: OriginPolicy | None, token: str | None, max_body: int = MAX_BODY_BYTES):
+        self.app, self.policy, self.token, self.max_body = app, policy, token, max_body
+
+    async def _refuse(self, scope, receive, send, status: int, detail: str) -> None:
+        await JSONResponse({"detail": detail}, status_code=status)(scope, receive, send)
+
+    async def __call__(self, scope, receive, send):
+        if scope["type"] != "http":
+            return await self.app(scope, receive, send)
+        headers = Headers(scope=scope)
+        if self.policy is not None:
+            refused = self.policy.refuse_http(scope["method"], headers)
+            if refused is not None:
+                return await self._refuse(scope, receive, send, *refused)
+        if self.token is not None:
+            h = headers.get("authorization", "")
+            if h.lower().startswith("bearer "):
+                given = h[7:]
+            else:
+                q = parse_qs(scope.get("query_string", b"").decode("latin-1"))
+                given = (q.get("token") or [""])[0]
+            if not hmac.compare_digest(given.encode(), self.token.encode()):
+                return await self._refuse(scope, receive, send, 401,
+                                          "token required: Authorization: Bearer TOKEN (printed at start)")
+        cl = headers.get("content-length")
+        if cl is not None and (not cl.strip().isdigit() or int(cl) > self.max_body):
+            return await self._refuse(scope, receive, send, 413, f"request body over {self.max_body} bytes")
+        seen = 0
+
+        async def limited():
+            nonlocal seen
+            msg = await receive()
+            if msg["type"] == "http.request":
+                seen += len(msg.get("body", b""))
+                if seen > self.max_body:
+                    raise _TooLarge()
+            return msg
+
+        await self.app(scope, limited, send)
+
+
+def _clip(x, n: int = 64):
+    if isinstance(x, str) and len(x) > n:
+        return x[:n] + "…"
+    return x
+
+
+def create_api(app: StudioApp, token: str | None = None, policy: OriginPolicy | None = None) -> FastAPI:
+    """The FastAPI app. token: required on every request (non-loopback binds); policy:
+    the Host / Origin rules (None: none, for in-process tests only)."""
     api = FastAPI(title="EasyInsert Studio API", version="1.0",
                   description="REST-style automation of the studio: the same commands as the browser "
-                              "panels. Poses: (x, y, z, psi) of the TCP, world frame, m / rad.")
-
-    @api.middleware("http")
-    async def auth(request: Request, call_next):
-        if token is not None:
-            h = request.headers.get("authorization", "")
-            given = h[7:] if h.lower().startswith("bearer ") else request.query_params.get("token", "")
-            if not hmac.compare_digest(given.encode(), token.encode()):
-                return JSONResponse({"detail": "token required: Authorization: Bearer TOKEN (printed at start)"},
-                                    status_code=401)
-        return await call_next(request)
+                              "panels. Poses: (x, y, z, psi) of the TCP, world frame, m / rad. State-changing "
+                              "requests need Content-Type: application/json or an X-Studio-Client header.",
+                  responses=errors(*((401,) if token else ()), 403, 413, 415, 503))
+    api.add_middleware(Gate, policy=policy, token=token)
 
     @api.exception_handler(RequestValidationError)
     async def validation_error(request: Request, e: RequestValidationError):
-        # The default handler echoes the input, which fails to encode for NaN / inf.
-        detail = [{"loc": list(err.get("loc", ())), "msg": err.get("msg", ""), "type": err.get("type", "")}
-                  for err in e.errors()]
+        # The default handler echoes the input (which fails to encode for NaN / inf, and
+        # repeats every unknown key of a 100,000-key body): loc, msg and type only, bounded.
+        errs = e.errors()
+        detail = [{"loc": [_clip(x) for x in list(err.get("loc", ()))[:8]], "msg": _clip(err.get("msg", ""), 200),
+                   "type": err.get("type", "")} for err in errs[:MAX_ERRORS_LISTED]]
+        if len(errs) > MAX_ERRORS_LISTED:
+            detail.append({"loc": [], "msg": f"and {len(errs) - MAX_ERRORS_LISTED} more problems", "type": "more"})
         return JSONResponse({"detail": _jsonable(detail)}, status_code=422)
 
     @api.exception_handler(StudioError)
@@ -165,129 +255,191 @@ def create_api(app: StudioApp, token: str | None = None) -> FastAPI:
     def call(op: str, **kw):
         return _jsonable(app.call(op, "api", **kw))
 
-    # ------------------------------------------------------------ basics
-    @api.get("/api/health", tags=["basics"])
-    def health() -> dict:
-        """Liveness and a short status: object, simulated time, rates, job counts."""
+    for router in (_basics(app, call), _scene(app, call), _goal_teleop(app, call), _recording(app, call),
+                   _jobs(app), _run(app, call), _datasets(app, call)):
+        api.include_router(router)
+    return api
+
+
+# ------------------------------------------------------------------ basics
+def _basics(app: StudioApp, call) -> APIRouter:
+    r = APIRouter(tags=["basics"])
+
+    @r.get("/api/health", responses={503: {"model": Detail, "description": "the simulation thread is stalled"}})
+    def health():
+        """Liveness: ok is false (and the status 503) when the simulation loop has not run for
+        SIM_STALL_S (a watchdog on its heartbeat: a command blocking the sim thread, a hang).
+        t_sim restarts with each scene; t_sim_total and sim_ticks never run back."""
         s = app.snapshot()
         st = s.get("stats", {})
-        up = max(1e-9, __import__("time").time() - st.get("started", 0))
-        return _jsonable({"ok": True, "object": s.get("object"), "t_sim": s.get("t_sim"), "mode": s.get("mode"),
-                          "policy": s.get("policy"), "uptime_s": round(up, 1),
-                          "scene_pubs_per_s": round(st.get("scene_pubs", 0) / up, 2),
-                          "camera_pubs_per_s": round(st.get("camera_pubs", 0) / up, 2),
-                          "jobs": {k: sum(j.state == k for j in app.jobs.list())
-                                   for k in ("queued", "running", "succeeded", "failed", "cancelled")}})
+        up = max(1e-9, time.time() - st.get("started", 0))
+        hb = getattr(app, "heartbeat", None)
+        age = None if hb is None else time.monotonic() - hb
+        alive = age is not None and age <= SIM_STALL_S
+        body = _jsonable({
+            "ok": alive, "sim_alive": alive, "sim_heartbeat_age_s": None if age is None else round(age, 3),
+            "object": s.get("object"), "t_sim": s.get("t_sim"),
+            "t_sim_total": round(st.get("t_sim_done", 0.0) + float(s.get("t_sim") or 0.0), 4),
+            "sim_ticks": st.get("ticks"), "mode": s.get("mode"), "policy": s.get("policy"), "uptime_s": round(up, 1),
+            "scene_pubs_per_s": round(st.get("scene_pubs", 0) / up, 2),
+            "camera_pubs_per_s": round(st.get("camera_pubs", 0) / up, 2),
+            "jobs": {k: sum(j.state == k for j in app.jobs.list()) for k in STATES}})
+        return JSONResponse(body, status_code=200 if alive else 503)
 
-    @api.get("/api/state", tags=["basics"])
+    @r.get("/api/state")
     def state() -> dict:
         """Everything the panels show: TCP pose, target, goal, recording, run, driver."""
         return _jsonable(app.snapshot())
 
-    @api.get("/api/objects", tags=["scene"])
+    @r.get("/api/control")
+    def control() -> dict:
+        """Who drives (one client at a time; others watch). The API is client 'api'."""
+        return {"driver": app.snapshot().get("driver")}
+
+    @r.post("/api/control/take")
+    def take() -> dict:
+        return call("take_control")
+
+    @r.post("/api/control/release")
+    def release() -> dict:
+        return call("release_control")
+
+    return r
+
+
+# ------------------------------------------------------------------- scene
+def _scene(app: StudioApp, call) -> APIRouter:
+    r = APIRouter(tags=["scene"])
+
+    @r.get("/api/objects")
     def objects() -> list[dict]:
         """The object library plus user objects (DATA_DIR/objects, command line)."""
         return app.store.objects()
 
-    @api.post("/api/objects", tags=["scene"], status_code=201)
+    @r.post("/api/objects", status_code=201, responses=errors(400, 409, 422))
     def add_object(req: ObjectReq) -> dict:
         """Add an object file (TOML text, SPEC §3); errors name the bad field (422)."""
         spec = app.store.save_object(req.toml)
         return {"name": spec.name, **spec.summary()}
 
-    @api.get("/api/scene", tags=["scene"])
+    @r.get("/api/scene")
     def get_scene() -> dict:
         s = app.snapshot()
         return _jsonable({k: s.get(k) for k in ("object", "seed", "symmetry", "socket_pose", "n_distractors", "goal")})
 
-    @api.post("/api/scene", tags=["scene"])
+    @r.post("/api/scene", responses=errors(400, 404, 409, 422))
     def post_scene(req: SceneReq) -> dict:
         """Switch object and/or seed: a freshly randomised scene (the goal is kept only if
         the socket did not move)."""
         return call("scene", **req.model_dump(exclude_none=True))
 
-    @api.post("/api/scene/reset", tags=["scene"])
+    @r.post("/api/scene/reset", responses=errors(409))
     def reset() -> dict:
         """Arm back above the hole, at rest."""
         return call("reset")
 
-    @api.post("/api/scene/distractors", tags=["scene"])
+    @r.post("/api/scene/distractors", responses=errors(400, 409, 422))
     def distractors(req: DistractorsReq) -> dict:
         return call("distractors", n=req.n)
 
-    # -------------------------------------------------------------- goal
-    @api.get("/api/goal", tags=["goal"])
+    return r
+
+
+# ------------------------------------------------------------ goal, teleop
+def _goal_teleop(app: StudioApp, call) -> APIRouter:
+    r = APIRouter()
+
+    @r.get("/api/goal", tags=["goal"])
     def get_goal() -> dict:
         """The registered goal of the current scene (null if none) and its ground-truth error."""
         return _jsonable({"goal": app.snapshot().get("goal")})
 
-    @api.post("/api/goal", tags=["goal"])
+    @r.post("/api/goal", tags=["goal"], responses=errors(400, 409, 422))
     def post_goal(req: GoalReq) -> dict:
         """Register p_goal: 'current' = the TCP pose now, 'auto' = scripted guided insertion.
         Returns the GoalRecord with error_mm / error_deg against the simulator's truth."""
-        return call("goal", mode=req.mode, seed=req.seed)
+        return call("goal", mode=req.mode, seed=req.seed, force=req.force)
 
-    # ------------------------------------------------------------ teleop
-    @api.post("/api/teleop/target", tags=["teleop"])
+    @r.post("/api/teleop/target", tags=["teleop"], responses=errors(400, 409, 422))
     def teleop_target(req: TargetReq) -> dict:
         """Drive the TCP towards (x, y, z, yaw) at bounded speed through IK."""
         return call("teleop_target", pose=[req.x, req.y, req.z, req.yaw], speed=req.speed)
 
-    @api.post("/api/teleop/stop", tags=["teleop"])
+    @r.post("/api/teleop/stop", tags=["teleop"])
     def teleop_stop() -> dict:
         """Stop: hold the current pose (also stops a running insertion)."""
         return call("teleop_stop")
 
-    @api.post("/api/teleop/settings", tags=["teleop"])
+    @r.post("/api/teleop/settings", tags=["teleop"], responses=errors(400, 409, 422))
     def teleop_settings(req: TeleopSettingsReq) -> dict:
         """Teleop speed (m/s) and workspace limits {x|y|z|yaw: [lo, hi]} (m / rad)."""
         return call("teleop_settings", speed=req.speed, limits=req.limits)
 
-    # --------------------------------------------------------- recording
-    @api.get("/api/recording", tags=["recording"])
+    return r
+
+
+# --------------------------------------------------------------- recording
+def _recording(app: StudioApp, call) -> APIRouter:
+    r = APIRouter(tags=["recording"])
+
+    @r.get("/api/recording")
     def recording() -> dict:
         return _jsonable(app.snapshot().get("recording", {}))
 
-    @api.post("/api/recording/start", tags=["recording"])
+    @r.post("/api/recording/start", responses=errors(400, 409, 422))
     def rec_start(req: RecordReq) -> dict:
         """Record a wiggle episode from the teleop stream at 15 Hz of simulated time."""
         return call("rec_start", dataset=req.dataset, tags=req.tags)
 
-    @api.post("/api/recording/stop", tags=["recording"])
+    @r.post("/api/recording/stop", responses=errors(409))
     def rec_stop() -> dict:
         return call("rec_stop")
 
-    # -------------------------------------------------------------- jobs
-    @api.post("/api/jobs", tags=["jobs"], status_code=201)
-    def post_job(req: JobReq) -> dict:
-        """Start a job. params per kind (all optional): sweep {samples, seed, dataset, hz,
-        shuffle_every}; train {datasets, steps, batch, lr, init, width, out, seed, threads,
-        load_after}; finetune {init, out, sim_minutes, wiggle_fraction, rollout_fraction, rollout_rounds, steps, batch, lr, yaw_weight,
-        eval_trials, eval_seed, skip_before, threads, load_after}; eval {controller,
-        trials, seed, objects, checkpoint, threads}."""
-        from studio.job_runners import prepare
+    return r
 
-        clean, run = prepare(app, req.kind, req.params)
-        job = app.jobs.submit(req.kind, _jsonable(clean), run)
+
+# -------------------------------------------------------------------- jobs
+def _jobs(app: StudioApp) -> APIRouter:
+    r = APIRouter(tags=["jobs"])
+
+    def _answer(job) -> dict:
         return {"id": job.id, "state": job.state, "kind": job.kind, "params": job.params}
 
-    @api.get("/api/jobs", tags=["jobs"])
+    @r.post("/api/jobs", status_code=201, responses=errors(400, 404, 409, 422, 429))
+    def post_job(req: JobReq) -> dict:
+        """Start a job. params per kind (all optional; `studio.jobs.specs` has the models): sweep
+        {samples, seed, dataset, hz, shuffle_every}; train {datasets, steps, batch, lr, init,
+        width, out, overwrite, seed, threads, load_after}; finetune {init, out, overwrite,
+        sim_minutes, wiggle_fraction, rollout_fraction, rollout_rounds, steps, batch, lr,
+        yaw_weight, eval_trials, eval_seed, skip_before, threads, load_after}; eval
+        {controller, trials, seed, objects, checkpoint, threads}. A checkpoint out that exists
+        is refused (409) unless overwrite; the default out is the first free name."""
+        return _answer(submit_job(app, req.kind, req.params))
+
+    @r.get("/api/jobs")
     def list_jobs() -> list[dict]:
         return [_jsonable({k: v for k, v in j.to_dict().items() if k != "result"}) for j in app.jobs.list()]
 
-    @api.get("/api/jobs/{job_id}", tags=["jobs"])
-    def get_job(job_id: Annotated[str, PathParam(max_length=64)]) -> dict:
-        """state: queued | running | succeeded | failed | cancelled; progress; result."""
+    @r.get("/api/jobs/{job_id}", responses=errors(404))
+    def get_job(job_id: JobId) -> dict:
+        """state: queued | running | succeeded | failed | cancelled | interrupted (the studio
+        stopped while it was queued or running); progress; result."""
         return _jsonable(app.jobs.get(job_id).to_dict())
 
-    @api.post("/api/jobs/{job_id}/cancel", tags=["jobs"])
-    def cancel_job(job_id: Annotated[str, PathParam(max_length=64)]) -> dict:
+    @r.post("/api/jobs/{job_id}/cancel", responses=errors(404))
+    def cancel_job(job_id: JobId) -> dict:
         return _jsonable(app.jobs.cancel(job_id).to_dict())
 
-    @api.get("/api/jobs/{job_id}/events", tags=["jobs"],
-             responses={200: {"content": {"text/event-stream": {}}, "description": "server-sent events"}})
-    async def job_events(job_id: Annotated[str, PathParam(max_length=64)],
-                         after: Annotated[int, Query(ge=0, le=2**62)] = 0):
+    @r.post("/api/jobs/{job_id}/rerun", status_code=201, responses=errors(400, 404, 409, 429))
+    def rerun(job_id: JobId) -> dict:
+        """A new job with the kind and params this (ended) job was asked with, resolved
+        against the studio now (e.g. after it was interrupted by a stop)."""
+        return _answer(rerun_job(app, job_id))
+
+    @r.get("/api/jobs/{job_id}/events",
+           responses={200: {"content": {"text/event-stream": {}}, "description": "server-sent events"},
+                      **errors(404)})
+    async def job_events(job_id: JobId, after: Annotated[int, Query(ge=0, le=2**62)] = 0):
         """Server-sent events of one job (state / progress / log), ending after its final
         state. `after` (or Last-Event-ID) resumes after that event id."""
         app.jobs.get(job_id)          # 404 before the stream starts
@@ -312,8 +464,14 @@ def create_api(app: StudioApp, token: str | None = None) -> FastAPI:
         return StreamingResponse(gen(), media_type="text/event-stream",
                                  headers={"Cache-Control": "no-cache", "X-Accel-Buffering": "no"})
 
-    # ------------------------------------------------------- run / policy
-    @api.get("/api/telemetry", tags=["run"])
+    return r
+
+
+# ------------------------------------------------------------- run, policy
+def _run(app: StudioApp, call) -> APIRouter:
+    r = APIRouter(tags=["run"])
+
+    @r.get("/api/telemetry")
     def telemetry() -> dict:
         """Latest controller tick (predicted and true Δp, phase, sample spread) and the live
         true Δp of the TCP against the ground-truth goal and the registered goal."""
@@ -331,83 +489,74 @@ def create_api(app: StudioApp, token: str | None = None) -> FastAPI:
                        delta_p_true_mm_deg=to_mm_deg(last["delta_p_true"]).round(3).tolist())
         return _jsonable(out)
 
-    @api.post("/api/run/insert", tags=["run"])
+    @r.post("/api/run/insert", responses=errors(400, 409, 422))
     def insert(req: InsertReq) -> dict:
         """Start one insertion attempt in the live scene (watch it in the browser)."""
         return call("insert", **req.model_dump())
 
-    @api.post("/api/run/stop", tags=["run"])
+    @r.post("/api/run/stop")
     def run_stop() -> dict:
         return call("run_stop")
 
-    @api.get("/api/run", tags=["run"])
+    @r.get("/api/run")
     def run_state() -> dict:
         """The current / last insertion: status (idle|running|success|failure|aborted|error) and summary."""
         return _jsonable(app.snapshot().get("run", {}))
 
-    @api.get("/api/checkpoints", tags=["run"])
+    @r.get("/api/checkpoints")
     def checkpoints() -> list[dict]:
         return _jsonable(app.store.checkpoints())
 
-    @api.post("/api/policy", tags=["run"])
+    @r.post("/api/policy", responses=errors(400, 404, 422))
     def load_policy(req: PolicyReq) -> dict:
         """Load a checkpoint by name for the Run panel (loads in the background)."""
         return call("load_policy", checkpoint=req.checkpoint)
 
-    # ----------------------------------------------------------- control
-    @api.get("/api/control", tags=["basics"])
-    def control() -> dict:
-        """Who drives (one client at a time; others watch). The API is client 'api'."""
-        return {"driver": app.snapshot().get("driver")}
+    return r
 
-    @api.post("/api/control/take", tags=["basics"])
-    def take() -> dict:
-        return call("take_control")
 
-    @api.post("/api/control/release", tags=["basics"])
-    def release() -> dict:
-        return call("release_control")
+# ---------------------------------------------------------------- datasets
+def _datasets(app: StudioApp, call) -> APIRouter:
+    r = APIRouter(tags=["datasets"])
 
-    # ---------------------------------------------------------- datasets
-    @api.get("/api/datasets", tags=["datasets"])
+    @r.get("/api/datasets")
     def datasets() -> list[dict]:
         """Datasets under DATA_DIR/datasets with episode and sample counts."""
         return call("ds_list")
 
-    @api.get("/api/datasets/{name}/episodes", tags=["datasets"])
+    @r.get("/api/datasets/{name}/episodes", responses=errors(404, 422))
     def episodes(name: DatasetName, include_deleted: bool = False) -> list[dict]:
         return call("ds_episodes", dataset=name, include_deleted=include_deleted)
 
-    @api.get("/api/datasets/{name}/episodes/{episode}/frames/{index}", tags=["datasets"])
-    def frame(name: DatasetName, episode: EpisodeId, index: Annotated[int, PathParam(ge=0, le=10**9)]) -> dict:
+    @r.get("/api/datasets/{name}/episodes/{episode}/frames/{index}", responses=errors(400, 404, 422))
+    def frame(name: DatasetName, episode: EpisodeId, index: Index) -> dict:
         """Labels of one frame: TCP pose, contact, Δp (m / rad and mm / deg)."""
         return call("ds_frame", dataset=name, episode=episode, index=index)
 
-    @api.get("/api/datasets/{name}/episodes/{episode}/frames/{index}/{cam}.jpg", tags=["datasets"],
-             response_class=Response, responses={200: {"content": {"image/jpeg": {}}}})
-    def frame_jpeg(name: DatasetName, episode: EpisodeId, index: Annotated[int, PathParam(ge=0, le=10**9)],
-                   cam: Annotated[int, PathParam(ge=0, le=1)]):
+    @r.get("/api/datasets/{name}/episodes/{episode}/frames/{index}/{cam}.jpg", response_class=Response,
+           responses={200: {"content": {"image/jpeg": {}}}, **errors(400, 404, 422)})
+    def frame_jpeg(name: DatasetName, episode: EpisodeId, index: Index, cam: Annotated[int, PathParam(ge=0, le=1)]):
         """The stored JPEG of camera cam (0 wrist_a, 1 wrist_b)."""
         return Response(app.call("ds_jpeg", "api", dataset=name, episode=episode, index=index, cam=cam),
                         media_type="image/jpeg")
 
-    @api.post("/api/datasets/{name}/episodes/{episode}/tags", tags=["datasets"])
+    @r.post("/api/datasets/{name}/episodes/{episode}/tags", responses=errors(400, 404, 409, 422))
     def tag(name: DatasetName, episode: EpisodeId, req: TagReq) -> dict:
         """Add / remove tags (e.g. good, bad)."""
         return call("ds_tag", dataset=name, episode=episode, add=req.add, remove=req.remove)
 
-    @api.post("/api/datasets/{name}/delete", tags=["datasets"])
+    @r.post("/api/datasets/{name}/delete", responses=errors(400, 404, 409, 422))
     def delete(name: DatasetName, req: DeleteReq) -> dict:
         """Soft delete (to DIR/.trash); POST .../undo brings the last batch back."""
         return call("ds_delete", dataset=name, episodes=req.episodes)
 
-    @api.post("/api/datasets/{name}/undo", tags=["datasets"])
+    @r.post("/api/datasets/{name}/undo", responses=errors(404, 409, 422))
     def undo(name: DatasetName) -> dict:
         return call("ds_undo", dataset=name)
 
-    @api.post("/api/datasets/{name}/relabel", tags=["datasets"])
+    @r.post("/api/datasets/{name}/relabel", responses=errors(400, 404, 409, 422))
     def relabel(name: DatasetName, req: RelabelReq) -> dict:
         """Relabel episodes against the current registered goal (Δp is derived at read time)."""
-        return call("ds_relabel", dataset=name, episodes=req.episodes, clear=req.clear)
+        return call("ds_relabel", dataset=name, episodes=req.episodes, clear=req.clear, override=req.override)
 
-    return api
+    return r

@@ -6,7 +6,8 @@ Layout::
     DATA_DIR/objects/<name>.toml          object files added through the API / browser
     DATA_DIR/datasets/<name>/             dataset roots (MCAP episodes + index.sqlite)
     DATA_DIR/checkpoints/<name>.safetensors   fine-tuned / trained policies
-    DATA_DIR/jobs/<id>/                   job work folders (fine-tune data, eval JSON)
+    DATA_DIR/jobs/<id>/                   job records (job.json) and work folders (fine-tune data,
+                                          a checkpoint until its job succeeded)
 
 Requests name things; they never pass paths. Every name is checked by
 `studio.validate.check_name` before it becomes a path under DATA_DIR, so
@@ -16,12 +17,13 @@ file, a checkpoint) under a name: those are the only paths outside DATA_DIR.
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 
 from policy.checkpoint import DEFAULT_CHECKPOINT
 from sim.files import atomic_write_text
 from sim.objects import ObjectFileError, ObjectSpec, library_files, load_object_file, parse_object
-from studio.errors import BadRequest, NotFound
+from studio.errors import BadRequest, Conflict, NotFound
 from studio.validate import check_name
 
 GENERALIST = DEFAULT_CHECKPOINT
@@ -148,7 +150,54 @@ class Store:
                     pass
         return out
 
+    def checkpoint_taken(self, name: str) -> str | None:
+        """Why `name` cannot be a new checkpoint's name without overwriting, or None."""
+        if name == "generalist" or name in self.extra_checkpoints:
+            return f"checkpoint {name!r} is the shipped or a command-line checkpoint"
+        if self.checkpoint_path(name, must_exist=False).is_file():
+            return f"checkpoint {name!r} exists"
+        return None
+
+    def free_checkpoint_name(self, base: str, reserved=()) -> str:
+        """`base`, else `base-2`, `base-3`, ...: the first name no finished checkpoint and no
+        `reserved` one (outputs of queued / running jobs) has, so a default output never
+        overwrites anything."""
+        base = check_name(base[:56].rstrip("-_") or "checkpoint", "checkpoint")
+        name, k = base, 1
+        while self.checkpoint_taken(name) or name in reserved:
+            k += 1
+            name = f"{base}-{k}"
+        return name
+
+    def promote_checkpoint(self, staged: str | Path, name: str, overwrite: bool = False) -> Path:
+        """Move a finished checkpoint (weights + sidecar) from a job's folder to
+        DATA_DIR/checkpoints/<name>; Conflict if that exists and overwrite is False."""
+        from policy.checkpoint import sidecar_path
+
+        why = self.checkpoint_taken(name)
+        if name == "generalist" or name in self.extra_checkpoints:
+            overwrite = False                   # never replaced from a job
+        dest = self.root / "checkpoints" / f"{check_name(name, 'checkpoint')}.safetensors"
+        if why and not overwrite:
+            raise Conflict(f"{why}; the new one stays at {staged} (pass overwrite: true to replace)")
+        staged = Path(staged)
+        if sidecar_path(staged).is_file():
+            os.replace(sidecar_path(staged), sidecar_path(dest))
+        os.replace(staged, dest)
+        return dest
+
     def job_dir(self, job_id: str) -> Path:
         p = self.root / "jobs" / check_name(job_id, "job id")
         p.mkdir(parents=True, exist_ok=True)
         return p
+
+    def recover_datasets(self) -> list:
+        """`data.episode.recover` over every dataset: episodes a killed writer left as
+        ``*.mcap.partial`` become valid ``.mcap`` files (or are quarantined). Returns the
+        `RecoveryReport`s of the files it touched."""
+        from data.episode import recover
+
+        reports = []
+        for name in self.dataset_names():
+            reports += [r for r in recover(self.root / "datasets" / name) if r.action != "skipped"]
+        return reports

@@ -15,6 +15,7 @@ the TCP target: translate along x / y / z, rotate about z; tilts are snapped awa
 """
 from __future__ import annotations
 
+import contextlib
 import logging
 import math
 import threading
@@ -38,15 +39,65 @@ def wxyz_yaw(wxyz) -> float:
     return math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
 
 
+@contextlib.contextmanager
+def _handshake_guard(check):
+    """While viser starts its server, have ``websockets.asyncio.server.serve`` run `check`
+    before viser's own ``process_request`` on every HTTP request and websocket handshake.
+
+    viser 1.1 builds its websockets server inside its background thread with a fixed
+    ``process_request`` (its static file server) and no hook of its own; the handshake is
+    the one place to refuse a foreign Host or Origin before a client gets the scene.
+    ViserServer() returns only after that server is bound, so the wrapper is in place for
+    exactly that call. Yields an Event set once the check was installed."""
+    import websockets.asyncio.server as wss
+
+    original = wss.serve
+    installed = threading.Event()
+
+    class guarded_serve(original):
+        def __init__(self, handler, *args, process_request=None, **kw):
+            inner = process_request
+
+            def process(connection, request):
+                refused = check(connection, request)
+                if refused is not None:
+                    return refused
+                return inner(connection, request) if inner is not None else None
+
+            installed.set()
+            super().__init__(handler, *args, process_request=process, **kw)
+
+    with _GUARD_LOCK:
+        wss.serve = guarded_serve
+        try:
+            yield installed
+        finally:
+            wss.serve = original
+
+
+_GUARD_LOCK = threading.Lock()
+
+
 class WebView:
     """Owns the viser server; an app listener (hooks run on the sim thread)."""
 
-    def __init__(self, app, host: str = "127.0.0.1", port: int = 8080):
+    def __init__(self, app, host: str = "127.0.0.1", port: int = 8080, policy=None,
+                 proxy_secret: str | None = None):
+        """policy: the `studio.security.OriginPolicy` for the page and its websocket
+        (default: loopback names on `port`); proxy_secret: in token mode, the header secret
+        only the token gate in front of this (loopback) port knows."""
         import viser
         from viser import _messages
 
+        from studio.security import OriginPolicy, websocket_guard
+
         self.app = app
-        self.server = viser.ViserServer(host=host, port=port, label="EasyInsert Studio", verbose=False)
+        policy = policy or OriginPolicy.for_bind(host, [port], token_mode=False)
+        with _handshake_guard(websocket_guard(policy, proxy_secret)) as installed:
+            self.server = viser.ViserServer(host=host, port=port, label="EasyInsert Studio", verbose=False)
+        if not installed.is_set():      # a viser that no longer serves through websockets.serve
+            self.server.stop()
+            raise RuntimeError("could not install the Host/Origin check on viser's websocket server")
         if self.server.get_port() != port:
             self.server.stop()
             raise OSError(f"port {port} is in use (viser would have moved to {self.server.get_port()})")
@@ -246,12 +297,14 @@ class WebView:
 
     def _status(self, snap: dict) -> None:
         from sim.pose import to_mm_deg
+        from web_panels.guide import next_step
 
         p = snap["tcp_pose"]
         live = snap["telemetry"]["live"]
         d = to_mm_deg(live.get("delta_p_goal", live["delta_p_true"]))
         src = "registered goal" if "delta_p_goal" in live else "true goal"
-        md = (f"**{snap['object']}** · seed {snap['seed']} · t = {snap['t_sim']:.1f} s · mode **{snap['mode']}**  \n"
+        md = (f"{next_step(snap, self.app)}  \n"
+              f"**{snap['object']}** · seed {snap['seed']} · t = {snap['t_sim']:.1f} s · mode **{snap['mode']}**  \n"
               f"TCP ({p[0]*1000:.1f}, {p[1]*1000:.1f}, {p[2]*1000:.1f}) mm, ψ {math.degrees(p[3]):.1f}°  \n"
               f"Δp to {src}: ({d[0]:.1f}, {d[1]:.1f}, {d[2]:.1f}) mm, {d[3]:.1f}°  \n"
               f"{'**contact**' if snap['contact'] else 'free'} · {'**inserted**' if snap['inserted'] else 'not inserted'}"

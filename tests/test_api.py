@@ -26,7 +26,8 @@ def server(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def api(server):
-    with httpx.Client(base_url=server.api, timeout=60.0) as c:
+    # Scripts name themselves on state-changing requests (or send JSON); see test_security.py
+    with httpx.Client(base_url=server.api, timeout=60.0, headers={"X-Studio-Client": "tests"}) as c:
         # policy loads in the background
         for _ in range(120):
             if c.get("/api/health").json()["policy"]["state"] != "loading":
@@ -193,8 +194,10 @@ def test_datasets(api):
     assert "bad" in t["tags"] and "good" not in t["tags"]
     # relabel against a new goal: the labels move, the files do not
     before = fr["delta_p"]
-    api.post("/api/goal", json={"mode": "current"})
-    r = api.post("/api/datasets/rectangle/relabel", json={"episodes": [e["id"]]}).json()
+    # the arm is off the hole now: 'current' needs force to register an unseated goal
+    assert api.post("/api/goal", json={"mode": "current", "force": True}).status_code == 200
+    # that goal is centimetres from the recorded one (another placement): override says "I mean it"
+    r = api.post("/api/datasets/rectangle/relabel", json={"episodes": [e["id"]], "override": True}).json()
     assert r["relabelled"] == [e["id"]]
     after = api.get(f"/api/datasets/rectangle/episodes/{e['id']}/frames/2").json()["delta_p"]
     assert after != before
@@ -286,36 +289,46 @@ def test_control(api):
 
 
 def test_fuzz_openapi_no_5xx(server, api):
-    """Schemathesis: positive and negative cases for every cheap operation; no 5xx."""
+    """Schemathesis: positive and negative cases for every operation, POST /api/jobs
+    included (its jobs are cancelled after); no 5xx, and every status is one the schema lists."""
     import schemathesis
     from hypothesis import HealthCheck, given, settings
     from hypothesis.errors import Unsatisfiable
     from schemathesis.generation.modes import GenerationMode
 
+    spec = api.get("/openapi.json").json()
     schema = schemathesis.openapi.from_url(server.api + "/openapi.json")
-    skip = {("POST", "/api/jobs"), ("POST", "/api/run/insert"), ("GET", "/api/jobs/{job_id}/events")}
-    failures, n_ops, calls = [], 0, [0]
+    # An insertion would hold the sim for its whole run; an event stream for its job's life.
+    skip = {("POST", "/api/run/insert"), ("GET", "/api/jobs/{job_id}/events")}
+    failures, undocumented, n_ops, calls = [], set(), 0, [0]
     for res in schema.get_all_operations():
         op = res.ok()
         if (op.method.upper(), op.path) in skip:
             continue
         n_ops += 1
+        listed = {int(c) for c in spec["paths"][op.path][op.method.lower()]["responses"]} | {200, 201}
         for mode in (GenerationMode.POSITIVE, GenerationMode.NEGATIVE):
             @settings(max_examples=8, deadline=None, database=None, derandomize=True,
                       suppress_health_check=list(HealthCheck))
             @given(case=op.as_strategy(generation_mode=mode))
             def check(case):
-                resp = case.call(base_url=server.api, timeout=60)
+                resp = case.call(base_url=server.api, timeout=60, headers={"X-Studio-Client": "fuzz"})
                 calls[0] += 1
                 if resp.status_code >= 500:
                     failures.append(f"{op.method} {op.path} {mode}: {resp.status_code} {resp.text[:200]}")
+                elif resp.status_code not in listed:
+                    undocumented.add(f"{op.method} {op.path}: {resp.status_code}")
 
             try:
                 check()
             except Unsatisfiable:       # nothing to break in an operation without inputs
                 assert mode == GenerationMode.NEGATIVE
-    assert n_ops >= 20 and calls[0] >= 8 * n_ops
+    for j in api.get("/api/jobs").json():
+        if j["state"] in ("queued", "running"):
+            api.post(f"/api/jobs/{j['id']}/cancel")
+    assert n_ops >= 22 and calls[0] >= 8 * n_ops
     assert not failures, "\n".join(failures[:10])
+    assert not undocumented, sorted(undocumented)
     assert api.get("/api/health").json()["ok"]
 
 
@@ -338,17 +351,59 @@ def test_token_required_off_loopback(tmp_path):
         with httpx.Client(base_url=s.page, timeout=10) as c:
             assert c.get("/").status_code == 401
             r = c.get("/", params={"token": "s3cret-token"})
-            assert r.status_code == 302 and "studio_token" in r.headers["set-cookie"]
-            assert "<html" in c.get("/", headers={"Cookie": "studio_token=s3cret-token"}).text.lower()
+            assert r.status_code == 302 and "studio_session=" in r.headers["set-cookie"]
+            # the cookie holds a session id, never the token itself
+            sid = r.headers["set-cookie"].split("studio_session=", 1)[1].split(";", 1)[0]
+            assert len(sid) >= 24 and "s3cret-token" not in r.headers["set-cookie"]
+            assert "<html" in c.get("/", headers={"Cookie": f"studio_session={sid}"}).text.lower()
+            assert c.get("/", headers={"Cookie": "studio_token=s3cret-token"}).status_code == 401
+            assert c.get("/", headers={"Cookie": "studio_session=made-up"}).status_code == 401
 
-        async def ws(cookie):
-            hdr = {"Cookie": f"studio_token={cookie}"}
-            async with websockets.connect(f"ws://127.0.0.1:{s.port}", subprotocols=[f"viser-v{viser.__version__}"],
+        async def ws(port, cookie, extra=None):
+            hdr = {"Cookie": f"studio_session={cookie}", **(extra or {})}
+            async with websockets.connect(f"ws://127.0.0.1:{port}", subprotocols=[f"viser-v{viser.__version__}"],
                                           additional_headers=hdr, max_size=2**27) as w:
                 return len(await asyncio.wait_for(w.recv(), 20))
 
-        assert asyncio.run(ws("s3cret-token")) > 16
+        assert asyncio.run(ws(s.port, sid)) > 16
         with pytest.raises(Exception):
-            asyncio.run(ws("wrong"))
+            asyncio.run(ws(s.port, "wrong"))
+        # a foreign page's websocket is refused even with a session
+        with pytest.raises(Exception):
+            asyncio.run(ws(s.port, sid, {"Origin": "http://evil.example"}))
+        # the inner (loopback) viser port answers only the gate: not even a local user gets in
+        inner = [int(p) for p in _listening_ports(s.proc.pid) if p not in (s.port, s.api_port)]
+        assert inner, "the inner viser port was not found"
+        for port in inner:
+            assert httpx.get(f"http://127.0.0.1:{port}/", timeout=5).status_code == 403
+            with pytest.raises(Exception):
+                asyncio.run(ws(port, sid))
+            with pytest.raises(Exception):      # a client-sent secret header is not the secret
+                asyncio.run(ws(port, sid, {"X-Studio-Proxy": "guess"}))
     finally:
         s.stop()
+
+
+def _listening_ports(pid: int) -> list[int]:
+    """TCP ports a process listens on (from /proc: its socket inodes against /proc/net/tcp*)."""
+    import os
+
+    inodes = set()
+    for fd in os.listdir(f"/proc/{pid}/fd"):
+        try:
+            t = os.readlink(f"/proc/{pid}/fd/{fd}")
+        except OSError:
+            continue
+        if t.startswith("socket:["):
+            inodes.add(t[8:-1])
+    ports = []
+    for f in ("/proc/net/tcp", "/proc/net/tcp6"):
+        try:
+            lines = Path(f).read_text().splitlines()[1:]
+        except OSError:
+            continue
+        for ln in lines:
+            parts = ln.split()
+            if parts[3] == "0A" and parts[9] in inodes:        # 0A: LISTEN
+                ports.append(int(parts[1].rsplit(":", 1)[1], 16))
+    return ports

@@ -10,6 +10,17 @@ from pathlib import Path
 from studio.cli.common import config_arg, die, number, progress_bar, resolve
 
 
+def _stop_on_signals():
+    """An Event that SIGINT, SIGTERM and SIGHUP set (the collection polls it as its cancel)."""
+    import signal
+    import threading
+
+    ev = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
+        signal.signal(sig, lambda *_: ev.set())
+    return ev
+
+
 def cmd_collect(a) -> int:
     import numpy as np
 
@@ -43,10 +54,13 @@ def cmd_collect(a) -> int:
     bar, cb = progress_bar(a.samples, f"{kind} {spec.name}")
     t0 = time.time()
     fn = collect_sweep if kind == "sweep" else collect_wiggle
+    stop = _stop_on_signals()     # SIGINT / SIGTERM / SIGHUP: finish the episode file, keep it
     try:
-        res = fn(wc, out, a.samples, goal, seed=a.seed, cfg=cfg, progress=cb)
+        res = fn(wc, out, a.samples, goal, seed=a.seed, cfg=cfg, progress=cb, cancel=stop)
     finally:
         bar.close()
+    if stop.is_set():
+        print(f"studio: stopped by a signal after {res['samples']} samples (files closed)", file=sys.stderr)
     res["wall_s"] = round(time.time() - t0, 3)
     res["samples_per_s"] = round(res["samples"] / max(res["wall_s"], 1e-9), 1)
     res["goal_error_mm"] = goal.error_mm
@@ -94,6 +108,24 @@ def cmd_dataset_stats(a) -> int:
     else:
         print(format_stats(st))
     return 0 if st["integrity_ok"] else 1
+
+
+def cmd_dataset_recover(a) -> int:
+    """Partial episodes (``*.mcap.partial``, left by a killed writer) -> valid ``.mcap``
+    files keeping every complete sample, or quarantined; prints one line per file."""
+    from data.episode import recover
+
+    try:
+        reports = recover(a.dir)
+    except (ValueError, OSError) as e:
+        die(str(e))
+    for r in reports:
+        print(f"studio: {r}", file=sys.stderr)
+    print(json.dumps({"recovered": sum(r.action == "recovered" for r in reports),
+                      "quarantined": sum(r.action == "quarantined" for r in reports),
+                      "skipped": sum(r.action == "skipped" for r in reports),
+                      "samples_kept": sum(r.samples_kept for r in reports)}))
+    return 0
 
 
 def cmd_dataset_export_rerun(a) -> int:
@@ -154,6 +186,9 @@ def register(sub, groups) -> None:
     s.add_argument("dir")
     s.add_argument("--json", action="store_true")
     s.set_defaults(fn=cmd_dataset_stats)
+    s = ds.add_parser("recover", help="turn partial episodes left by a killed writer into valid files")
+    s.add_argument("dir")
+    s.set_defaults(fn=cmd_dataset_recover)
     s = ds.add_parser("export-rerun", help="export a dataset to a rerun .rrd file")
     s.add_argument("dir")
     s.add_argument("--out", required=True)

@@ -13,6 +13,7 @@ import ipaddress
 import logging
 import os
 import secrets
+import signal
 import socket
 import sys
 
@@ -34,13 +35,61 @@ def _free_port() -> int:
     return p
 
 
-def cmd_serve(a) -> int:
-    import uvicorn
+class _Server:
+    """uvicorn's server with the studio's signal handling: SIGINT, SIGTERM and SIGHUP all
+    ask for the same clean stop (uvicorn 0.57 re-raises a captured SIGTERM after its own
+    shutdown, which killed the process before the studio's cleanup ran: job children were
+    orphaned). A second signal during the stop makes uvicorn drop open connections."""
 
+    def __new__(cls, config):
+        import contextlib
+
+        import uvicorn
+
+        class Server(uvicorn.Server):
+            stop_signal: int | None = None
+
+            @contextlib.contextmanager
+            def capture_signals(self):
+                def on_signal(sig, frame):
+                    self.stop_signal = self.stop_signal or sig
+                    self.handle_exit(sig, frame)
+
+                old = {s: signal.signal(s, on_signal) for s in STOP_SIGNALS}
+                try:
+                    yield
+                finally:        # cleanup follows in cmd_serve; a late signal must not kill it
+                    for s in old:
+                        signal.signal(s, _late_signal)
+
+        return Server(config)
+
+
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+
+
+def _late_signal(sig, frame) -> None:
+    print(f"studio: {signal.Signals(sig).name} while stopping: still stopping (jobs are being ended)",
+          file=sys.stderr, flush=True)
+
+
+def _recover(store) -> None:
+    """Partial episodes a killed writer (a job child, a recording) left behind become valid
+    files before anything lists the datasets."""
+    try:
+        for r in store.recover_datasets():
+            print(f"studio: recovered {r}", file=sys.stderr, flush=True)
+    except (OSError, ValueError) as e:
+        print(f"studio: recovering partial episodes failed: {e}", file=sys.stderr, flush=True)
+
+
+def cmd_serve(a) -> int:
     from studio.api import create_api
     from studio.app import StudioApp, StudioConfig
     from studio.cli.common import die as _die
     from studio.errors import StudioError
+    from studio.security import OriginPolicy
+    from studio.store import Store
     from sim.objects import ObjectFileError
 
     logging.basicConfig(level=logging.INFO if a.verbose else logging.WARNING,
@@ -50,30 +99,47 @@ def cmd_serve(a) -> int:
         token = os.environ.get("STUDIO_TOKEN") or secrets.token_urlsafe(18)
     if not (0 < a.port < 65536 and 0 < a.api_port < 65536) or (a.port == a.api_port and not a.headless):
         _die("--port and --api-port must be two different ports in 1..65535")
+    # Signals that arrive before uvicorn runs (a slow start) stop the start cleanly too.
+    for s in STOP_SIGNALS:
+        signal.signal(s, signal.default_int_handler)
     cfg = StudioConfig(object=a.object, data_dir=a.data_dir, checkpoint=a.checkpoint, seed=a.seed,
                        render=not a.headless)
-    app = StudioApp(cfg)
+    store = Store(cfg.data_dir)
+    _recover(store)
+    app = StudioApp(cfg, store=store)
+    rerun = {j.rerun_of for j in app.jobs.loaded}
+    for j in app.jobs.loaded[-5:]:
+        if j.state == "interrupted" and j.id not in rerun:
+            print(f"studio: job {j.id} ({j.kind}) was interrupted by a stop; "
+                  f"POST /api/jobs/{j.id}/rerun runs it again", file=sys.stderr, flush=True)
+    view = proxy = None
     try:
         app.start()
     except (StudioError, ObjectFileError, ValueError) as e:
+        app.stop()
         _die(f"cannot start the studio: {e}")
-    view = proxy = None
+    except KeyboardInterrupt:
+        app.stop()
+        return 130
+    policy = OriginPolicy.for_bind(a.host, [a.port, a.api_port], token_mode=token is not None)
     if not a.headless:
         from studio.web import WebView
 
         try:
             if token is None:
-                view = WebView(app, host=a.host, port=a.port)
+                view = WebView(app, host=a.host, port=a.port, policy=policy)
             else:
-                inner = _free_port()
-                view = WebView(app, host="127.0.0.1", port=inner)
                 from studio.auth_proxy import TokenProxy
 
-                proxy = TokenProxy(a.host, a.port, inner, token).start()
-        except OSError as e:
+                inner, secret = _free_port(), secrets.token_urlsafe(24)
+                view = WebView(app, host="127.0.0.1", port=inner, policy=policy, proxy_secret=secret)
+                proxy = TokenProxy(a.host, a.port, inner, token, secret).start()
+        except (OSError, RuntimeError) as e:
+            if view is not None:
+                view.stop()
             app.stop()
             _die(f"cannot serve the page on {a.host}:{a.port}: {e}")
-    api = create_api(app, token=token)
+    api = create_api(app, token=token, policy=policy)
     shown = a.host if a.host not in ("0.0.0.0", "::") else socket.gethostname()
     q = f"?token={token}" if token else ""
     if view is not None:
@@ -82,16 +148,26 @@ def cmd_serve(a) -> int:
           file=sys.stderr, flush=True)
     if token:
         print(f"studio: token {token}  (send 'Authorization: Bearer {token}')", file=sys.stderr, flush=True)
+    import uvicorn
+
     config = uvicorn.Config(api, host=a.host, port=a.api_port, log_level="warning", access_log=False,
                             timeout_graceful_shutdown=2)
+    server = _Server(config)
     try:
-        uvicorn.Server(config).run()
+        server.run()
+    except KeyboardInterrupt:
+        pass
     finally:
+        for s in STOP_SIGNALS:
+            signal.signal(s, _late_signal)
+        why = signal.Signals(server.stop_signal).name if server.stop_signal else "the API server ended"
+        print(f"studio: stopping ({why}): ending jobs, closing recordings", file=sys.stderr, flush=True)
         if proxy is not None:
             proxy.stop()
         if view is not None:
             view.stop()
         app.stop()
+        _recover(store)         # a job child killed at the stop leaves its episode as .partial
     return 0
 
 

@@ -1,9 +1,11 @@
-"""The work of each job kind, as it runs inside a job process (`studio.job_process`).
+"""The tasks: the work of each job kind, as it runs inside a job process (`studio.jobs.child`).
 
-Every function takes a plain payload dict (validated and resolved by
-`studio.job_runners`), a ``progress(done, total, stage, **info)`` callback and a
-``cancel`` event, and returns a JSON-able result. Nothing here knows about the studio's
-live state: the sweep rebuilds the studio's scene from the snapshot in the payload.
+Every function takes a plain payload dict (validated and resolved by `studio.jobs.specs`),
+a ``progress(done, total, stage, **info)`` callback and a ``cancel`` event, and returns a
+JSON-able result. Nothing here knows about the studio's live state: the sweep rebuilds the
+studio's scene from the snapshot in the payload. Checkpoints are written to the staging
+path in the payload (the job's folder); the manager side moves them under their name only
+when the job succeeded (`studio.store.Store.promote_checkpoint`).
 """
 from __future__ import annotations
 

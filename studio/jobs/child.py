@@ -1,0 +1,131 @@
+"""Run one job's task in a child process (multiprocessing 'spawn'), reporting back to its
+`studio.jobs.manager.JobContext`.
+
+Why a process and not a thread: the work (sweep planning, IK, MuJoCo stepping, torch) is
+Python-heavy and would contend for the GIL with the studio's sim thread and the viser
+event loop; a child process shares nothing with them, runs at a lower CPU priority, and
+can be killed if it ignores a cancel. The child gets a plain dict payload (a scene
+snapshot, names resolved to paths), calls ``task(payload, progress=, cancel=)`` (a
+module-level function of `studio.jobs.tasks`, pickled by reference) and sends
+``progress`` / ``result`` / ``error`` messages over a queue; cancel is a multiprocessing
+Event the data / policy layers poll between chunks.
+
+The child never outlives the server: it asks the kernel for SIGTERM when its parent dies
+(``prctl(PR_SET_PDEATHSIG)``, also after a SIGKILL of the server), and on SIGTERM it sets
+its own cancel (the task closes its files at the next chunk) and exits hard after
+`CHILD_GRACE_S` if that takes longer. SIGINT and SIGHUP from the terminal are ignored: the
+server decides (a Ctrl-C in the terminal reaches the whole process group).
+"""
+from __future__ import annotations
+
+import ctypes
+import multiprocessing as mp
+import os
+import queue
+import signal
+import threading
+import time
+import traceback
+
+KILL_AFTER_CANCEL_S = 20.0     # a cancelled task that has not ended by then is terminated
+SHUTDOWN_GRACE_S = 3.0         # the server is stopping: this long to close files, then SIGKILL
+CHILD_GRACE_S = 5.0            # parent gone (SIGTERM): this long to close files, then exit
+JOB_NICE = 15                  # the live sim (nice 0) wins the CPU whenever it wants it
+PR_SET_PDEATHSIG = 1
+
+
+class JobProcessError(RuntimeError):
+    pass
+
+
+def _die_with_parent(parent_pid: int, cancel) -> None:
+    """SIGTERM when the parent dies; SIGTERM sets cancel and arms a hard exit."""
+    def on_term(signum, frame):
+        cancel.set()
+        t = threading.Timer(CHILD_GRACE_S, lambda: os._exit(128 + signal.SIGTERM))
+        t.daemon = True
+        t.start()
+
+    signal.signal(signal.SIGTERM, on_term)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGHUP, signal.SIG_IGN)
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(PR_SET_PDEATHSIG, int(signal.SIGTERM), 0, 0, 0)
+    except (OSError, AttributeError):   # not Linux: the parent's shutdown still kills it
+        pass
+    if os.getppid() != parent_pid:     # the parent died before prctl took effect
+        on_term(signal.SIGTERM, None)
+
+
+def _child(task, payload: dict, q, cancel, parent_pid: int) -> None:
+    _die_with_parent(parent_pid, cancel)
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    try:
+        os.nice(JOB_NICE)
+    except OSError:
+        pass
+    try:
+        def progress(done, total, stage=None, **info):
+            q.put(("progress", int(done), int(total), stage, info))
+
+        res = task(payload, progress=progress, cancel=cancel)
+        q.put(("result", res))
+    except BaseException as e:  # everything goes back to the parent
+        q.put(("error", f"{type(e).__name__}: {e}", traceback.format_exc(limit=8)))
+
+
+def run_in_process(ctx, task, payload: dict):
+    """Run task(payload, progress=, cancel=) in a child; returns its result.
+
+    Raises JobProcessError with the child's message when it fails or dies. When the
+    server stops (ctx.stopping) the child gets SHUTDOWN_GRACE_S, then SIGKILL."""
+    mpx = mp.get_context("spawn")
+    q = mpx.Queue()
+    cancel = mpx.Event()
+    p = mpx.Process(target=_child, args=(task, payload, q, cancel, os.getpid()),
+                    name=f"studio-job-{ctx.job.id}", daemon=True)
+    p.start()
+    ctx.log(f"job process pid {p.pid}")
+    cancelled_at = None
+    try:
+        while True:
+            if ctx.cancel.is_set() and cancelled_at is None:
+                cancel.set()
+                cancelled_at = time.monotonic()
+            try:
+                msg = q.get(timeout=0.2)
+            except queue.Empty:
+                if not p.is_alive():
+                    # drain a message that raced the exit
+                    try:
+                        msg = q.get(timeout=0.5)
+                    except queue.Empty:
+                        raise JobProcessError(f"job process exited with code {p.exitcode}") from None
+                elif cancelled_at is not None:
+                    waited = time.monotonic() - cancelled_at
+                    if ctx.stopping.is_set() and waited > SHUTDOWN_GRACE_S:
+                        p.kill()
+                        raise JobProcessError("the studio stopped; job process killed") from None
+                    if waited > KILL_AFTER_CANCEL_S:
+                        p.terminate()
+                        raise JobProcessError("job process ignored the cancel; terminated")
+                    continue
+                else:
+                    continue
+            kind = msg[0]
+            if kind == "progress":
+                _, done, total, stage, info = msg
+                ctx.progress(done, total, stage, **info)
+            elif kind == "result":
+                return msg[1]
+            elif kind == "error":
+                ctx.log(msg[2])
+                raise JobProcessError(msg[1])
+    finally:
+        p.join(5 if not ctx.stopping.is_set() else 1)
+        if p.is_alive():
+            p.kill()
+            p.join(2)
+        q.close()
+        q.join_thread()
