@@ -15,7 +15,7 @@ import sys
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-GROUPS = ("objects", "sim", "data", "policy", "experiments", "serve")
+GROUPS = ("objects", "sim", "data", "dataset_tools", "policy", "experiments", "serve")
 
 
 def build_parser() -> argparse.ArgumentParser:
