@@ -384,13 +384,18 @@ class DatasetIndex:
         return EpisodeReader(row.path, p_goal=row.p_goal, table=self.table(episode_id))
 
     def summary(self) -> dict:
-        """{"episodes", "samples", "by_kind": {kind: samples}, "by_object": {object: samples}}."""
+        """{"episodes", "samples", "by_kind": {kind: samples}, "by_object": {object: samples},
+        "by_outcome": {"success" | "failure" | "unlabelled": episodes}}."""
         q = "SELECT {0}, SUM(samples) FROM episodes WHERE deleted IS NULL GROUP BY {0}"
         n, s = self._db.execute("SELECT COUNT(*), COALESCE(SUM(samples),0) FROM episodes "
                                 "WHERE deleted IS NULL").fetchone()
+        outcomes = dict(self._db.execute(
+            f"SELECT COALESCE({self._OUTCOME}, '{UNLABELLED}'), COUNT(*) FROM {self._FROM} "
+            f"WHERE e.deleted IS NULL GROUP BY 1").fetchall())
         return {"episodes": n, "samples": s,
                 "by_kind": dict(self._db.execute(q.format("kind")).fetchall()),
-                "by_object": dict(self._db.execute(q.format("object")).fetchall())}
+                "by_object": dict(self._db.execute(q.format("object")).fetchall()),
+                "by_outcome": {k: outcomes.get(k, 0) for k in (*OUTCOMES, UNLABELLED)}}
 
     def _require(self, ids: list[str], *, live: bool | None = None) -> None:
         for eid in ids:

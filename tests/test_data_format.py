@@ -570,6 +570,71 @@ def test_index_filters_tags_delete_undo_and_goal_override(tmp_path):
     ix.close()
 
 
+def test_outcome_round_trip_through_index_and_file(tmp_path):
+    a, _ = write_episode(tmp_path / "a.mcap", 4)
+    with EpisodeWriter(tmp_path / "b.mcap", make_meta()) as w:
+        for s in make_samples(4):
+            w.add(s)
+        w.set_outcome("failure")  # given when the teleop episode ended
+    c, _ = write_episode(tmp_path / "c.mcap", 4)
+    ea, eb, ec = (EpisodeReader(p).meta.episode_id for p in (a, tmp_path / "b.mcap", c))
+    with DatasetIndex(tmp_path) as ix:
+        assert ix.get(eb).outcome == ix.get(eb).outcome_file == "failure" and ix.outcome(ea) is None
+        ix.set_outcome(ea, "success", note="pressed S")
+        ix.set_outcome(eb, "success")           # overrides the file's label
+        ix.set_outcome(ec, None)                # explicitly unlabelled
+        assert (ix.outcome(ea), ix.outcome(eb), ix.outcome(ec)) == ("success", "success", None)
+        assert ix.get(eb).outcome_file == "failure"
+        assert {r.episode_id for r in ix.episodes(outcome="success")} == {ea, eb}
+        assert [r.episode_id for r in ix.episodes(outcome="unlabelled")] == [ec]
+        assert ix.summary()["by_outcome"] == {"success": 2, "failure": 0, "unlabelled": 1}
+        ix.clear_outcome(eb)
+        assert ix.outcome(eb) == "failure" and [r.episode_id for r in ix.episodes(outcome="failure")] == [eb]
+        with pytest.raises(ValueError, match="outcome must be one of"):
+            ix.set_outcome(ea, "great")
+        with pytest.raises(ValueError, match="outcome filter"):
+            ix.episodes(outcome="great")
+        with pytest.raises(ValueError, match="unknown episode id"):
+            ix.set_outcome("f" * 32, "success")
+    with DatasetIndex(tmp_path) as ix:  # persisted
+        assert ix.outcome(ea) == "success" and ix.get(ea).tags == []
+
+
+def test_index_schema_1_file_still_opens(tmp_path):
+    """An index written by schema-1 code (no outcome column or table) is migrated in place,
+    keeping the user's edits, and then reads the file labels."""
+    import sqlite3
+
+    with EpisodeWriter(tmp_path / "b.mcap", make_meta()) as w:
+        for s in make_samples(4):
+            w.add(s)
+        w.set_outcome("success")
+    a, _ = write_episode(tmp_path / "a.mcap", 4)
+    ea = EpisodeReader(a).meta.episode_id
+    with DatasetIndex(tmp_path) as ix:
+        ix.tag(ea, "keep")
+        ix.set_goal(ea, [0.5, 0.0, 0.03, 0.1])
+    db = sqlite3.connect(tmp_path / "index.sqlite")  # make it exactly what schema 1 wrote
+    db.executescript("ALTER TABLE episodes DROP COLUMN outcome; DROP TABLE outcome_overrides; "
+                     "UPDATE info SET value='1' WHERE key='schema_version';")
+    db.close()
+    with DatasetIndex(tmp_path) as ix:
+        rep = ix.last_report
+        assert sorted(rep.changed) == ["a.mcap", "b.mcap"]  # rescanned once for the labels
+        assert ix.get(ea).tags == ["keep"] and ix.get(ea).goal_override is not None
+        eb = next(r.episode_id for r in ix.episodes() if r.relpath == "b.mcap")
+        assert ix.outcome(eb) == "success" and ix.outcome(ea) is None
+        assert ix._db.execute("SELECT value FROM info WHERE key='schema_version'").fetchone()[0] == "2"
+    with DatasetIndex(tmp_path) as ix:
+        assert ix.last_report.unchanged == 2
+    db = sqlite3.connect(tmp_path / "index.sqlite")
+    db.execute("UPDATE info SET value='9' WHERE key='schema_version'")
+    db.commit()
+    db.close()
+    with pytest.raises(ValueError, match="newer than this code"):
+        DatasetIndex(tmp_path)
+
+
 def test_index_bad_paths(tmp_path):
     with pytest.raises(ValueError, match="does not exist"):
         DatasetIndex(tmp_path / "missing")
