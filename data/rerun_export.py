@@ -1,4 +1,20 @@
-"""Export a dataset directory to one Rerun recording (``.rrd``) for inspection.
+"""Rerun recordings (``.rrd``): a dataset directory for inspection (`export_rerun`), and policy
+rollouts trial by trial (`log_trial`, `record_trials`; `studio eval ... --rrd OUT.rrd`).
+
+Rollouts, per trial under ``trials/<trial:03d>_<object>/`` (world frame z up, metres):
+    world/tcp            Transform3D per controller iteration (the measured TCP before the move)
+                         with axes; world/tcp_next: the commanded waypoint
+    world/goal           static Transform3D + axes (the true goal the labels refer to)
+    world/socket         static Transform3D (ground-truth socket top), when given
+    world/trajectory     line strip of the measured TCP path
+    world/samples        Points3D per iteration: each diffusion sample's predicted goal,
+                         p_meas ⊕ Δp_k (so their spread shows the policy's uncertainty)
+    wrist_a, wrist_b     the views the policy saw (Image, or EncodedImage when JPEG bytes)
+    delta_p/pred/{dx_mm,dy_mm,dz_mm,dpsi_deg}, delta_p/true/{...}   Scalars: predicted (mean of
+                         the samples) vs true Δp; delta_p/spread/... the samples' std
+    phase                Scalars (0 direct, 1 coarse, 2 fine, 3 insert)
+    success              Scalars per iteration (1 once inserted); summary: static TextDocument
+Timelines: ``sim_time`` (simulated s since the trial start) and ``iteration``.
 
 Per episode, under ``episodes/<object>_<id8>/`` (world frame z up, metres):
     world/tcp          Transform3D over time (TCP pose: translation + yaw quaternion),
@@ -10,18 +26,19 @@ Per episode, under ``episodes/<object>_<id8>/`` (world frame z up, metres):
     meta               static TextDocument (episode metadata JSON)
 Timelines: ``sim_time`` (simulated seconds, as stored) and ``sample`` (index in episode).
 
-Uses rerun-sdk 0.41 `RecordingStream.save` + columnar `send_columns`; no viewer, no network.
+Uses rerun-sdk `RecordingStream.save` + columnar `send_columns`; no viewer, no network.
 """
 from __future__ import annotations
 
 import json
 import uuid
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
 import rerun as rr
 
-from sim.pose import ominus, to_mm_deg
+from sim.pose import ominus, oplus, to_mm_deg
 
 from .index import DatasetIndex
 
@@ -102,3 +119,148 @@ def export_rerun(dir, out_rrd, *, filter: dict | None = None, max_episodes: int 
         rec.disconnect()
     tmp.replace(out)
     return out
+
+
+# ---------------------------------------------------------------------------- rollouts
+_DP_NAMES = ("dx_mm", "dy_mm", "dz_mm", "dpsi_deg")
+TICK_KEYS = ("t_sim", "phase", "p_meas", "delta_p_pred", "delta_p_true", "samples")
+
+
+def _field(tick, key, default=None):
+    """A tick is a mapping (e.g. `dataclasses.asdict(Tick)`) or an object with attributes."""
+    if isinstance(tick, Mapping):
+        return tick.get(key, default)
+    return getattr(tick, key, default)
+
+
+def _log_images(rec, path: str, t: np.ndarray, images: list) -> None:
+    """One camera's views over the iterations: JPEG bytes as EncodedImage (not re-encoded),
+    arrays as RGB Image."""
+    if isinstance(images[0], (bytes, bytearray, memoryview)):
+        idx = [rr.TimeColumn("sim_time", duration=t), rr.TimeColumn("iteration", sequence=np.arange(len(t)))]
+        rec.send_columns(path, indexes=idx, columns=rr.EncodedImage.columns(
+            blob=[bytes(b) for b in images], media_type=["image/jpeg"] * len(images)))
+        return
+    for k, img in enumerate(images):
+        rec.set_time("sim_time", duration=float(t[k]))
+        rec.set_time("iteration", sequence=k)
+        rec.log(path, rr.Image(np.asarray(img, dtype=np.uint8), color_model="RGB"))
+
+
+def log_trial(rec: rr.RecordingStream, trial_index: int, ticks: Sequence, *, goal, symmetry: int = 1,
+              object_name: str = "", images: Sequence | None = None, socket=None, success: bool | None = None,
+              summary: Mapping | None = None, prefix: str = "trials") -> str:
+    """Log one rollout trial into ``rec``. Returns its entity path.
+
+    Args:
+        rec: an open recording (e.g. from `open_recording`).
+        trial_index: the trial number (entity ``trials/<trial:03d>_<object>``).
+        ticks: one entry per controller iteration, a mapping or an object with the fields of
+            `policy.rollout.Tick`: ``t_sim`` (s since the trial start), ``phase`` (int),
+            ``p_meas`` (4,) measured TCP before the move, m / rad world, ``delta_p_pred`` (4,)
+            and ``delta_p_true`` (4,) m / rad TCP yaw frame, ``samples`` (K, 4) the diffusion
+            samples, m / rad; optional ``p_next`` (4,) the commanded waypoint, ``success``.
+        goal: (4,) the true goal TCP pose, world, m / rad.
+        symmetry: the object's symmetry order (yaw of the sample points wraps with it).
+        images: per tick a pair (cam 0, cam 1) of (H, W, 3) uint8 RGB arrays or JPEG bytes.
+        socket: (4,) ground-truth socket pose (x, y, z_top, yaw), optional.
+        success / summary: the trial's outcome and its record (logged as a static document).
+    """
+    n = len(ticks)
+    if n == 0:
+        raise ValueError(f"trial {trial_index}: no ticks to log")
+    missing = [k for k in TICK_KEYS if _field(ticks[0], k) is None]
+    if missing:
+        raise ValueError(f"trial {trial_index}: ticks need {list(TICK_KEYS)}; missing {missing}")
+    if images is not None and len(images) != n:
+        raise ValueError(f"trial {trial_index}: {len(images)} image pairs for {n} ticks")
+    base = f"{prefix}/{int(trial_index):03d}" + (f"_{object_name}" if object_name else "")
+    t = np.array([float(_field(k, "t_sim")) for k in ticks])
+    it = np.arange(n)
+    p = np.array([_field(k, "p_meas") for k in ticks], dtype=np.float64).reshape(n, 4)
+    pred = np.array([_field(k, "delta_p_pred") for k in ticks], dtype=np.float64).reshape(n, 4)
+    true = np.array([_field(k, "delta_p_true") for k in ticks], dtype=np.float64).reshape(n, 4)
+    phase = np.array([int(_field(k, "phase")) for k in ticks], dtype=np.float64)
+    idx = [rr.TimeColumn("sim_time", duration=t), rr.TimeColumn("iteration", sequence=it)]
+    g = np.asarray(goal, dtype=np.float64).reshape(4)
+    rec.log(f"{base}/world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+    rec.log(f"{base}/world/goal", rr.Transform3D(translation=g[:3], quaternion=_quat_xyzw(g[3:4])[0]), static=True)
+    rec.log(f"{base}/world/goal/axes", rr.TransformAxes3D(0.03), static=True)
+    if socket is not None:
+        s_ = np.asarray(socket, dtype=np.float64).reshape(4)
+        rec.log(f"{base}/world/socket", rr.Transform3D(translation=s_[:3], quaternion=_quat_xyzw(s_[3:4])[0]),
+                static=True)
+        rec.log(f"{base}/world/socket/axes", rr.TransformAxes3D(0.02), static=True)
+    rec.log(f"{base}/world/trajectory", rr.LineStrips3D([p[:, :3]], radii=0.0008), static=True)
+    rec.send_columns(f"{base}/world/tcp", indexes=idx,
+                     columns=rr.Transform3D.columns(translation=p[:, :3], quaternion=_quat_xyzw(p[:, 3])))
+    rec.log(f"{base}/world/tcp/axes", rr.TransformAxes3D(0.02), static=True)
+    nxt = [_field(k, "p_next") for k in ticks]
+    if all(v is not None for v in nxt):
+        pn = np.asarray(nxt, dtype=np.float64).reshape(n, 4)
+        rec.send_columns(f"{base}/world/tcp_next", indexes=idx, columns=rr.Points3D.columns(positions=pn[:, :3]))
+    for k, tick in enumerate(ticks):  # a varying number of points per iteration: one row each
+        smp = np.asarray(_field(tick, "samples"), dtype=np.float64).reshape(-1, 4)
+        rec.set_time("sim_time", duration=float(t[k]))
+        rec.set_time("iteration", sequence=k)
+        rec.log(f"{base}/world/samples", rr.Points3D(oplus(p[k], smp)[:, :3], radii=0.0006,
+                                                     colors=[[80, 140, 255]]))
+    for name, arr in (("pred", pred), ("true", true)):
+        d = to_mm_deg(arr)
+        for c, comp in enumerate(_DP_NAMES):
+            rec.send_columns(f"{base}/delta_p/{name}/{comp}", indexes=idx, columns=rr.Scalars.columns(scalars=d[:, c]))
+    spread = [_field(k, "spread") for k in ticks]
+    if all(v is not None for v in spread):
+        d = to_mm_deg(np.asarray(spread, dtype=np.float64).reshape(n, 4))
+        for c, comp in enumerate(_DP_NAMES):
+            rec.send_columns(f"{base}/delta_p/spread/{comp}", indexes=idx,
+                             columns=rr.Scalars.columns(scalars=np.abs(d[:, c])))
+    rec.send_columns(f"{base}/phase", indexes=idx, columns=rr.Scalars.columns(scalars=phase))
+    succ = [_field(k, "success") for k in ticks]
+    if all(v is not None for v in succ):
+        rec.send_columns(f"{base}/success", indexes=idx,
+                         columns=rr.Scalars.columns(scalars=np.asarray(succ, dtype=np.float64)))
+    if images is not None:
+        for cam, name in enumerate(("wrist_a", "wrist_b")):
+            _log_images(rec, f"{base}/{name}", t, [pair[cam] for pair in images])
+    doc = {"trial": int(trial_index), "object": object_name, "success": success, "iterations": n,
+           "symmetry": int(symmetry), "goal": g.tolist(), **({"summary": dict(summary)} if summary else {})}
+    rec.log(f"{base}/summary", rr.TextDocument(json.dumps(doc, indent=1, default=str), media_type="text/plain"),
+            static=True)
+    return base
+
+
+def open_recording(out_rrd, application_id: str = "easyinsert_studio_rollouts") -> tuple[rr.RecordingStream, Path]:
+    """A recording saving to ``out_rrd + ".tmp"``; `close_recording` renames it into place."""
+    out = Path(out_rrd)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    rec = rr.RecordingStream(application_id, recording_id=uuid.uuid4(), default_enabled=True)
+    tmp = out.with_name(out.name + ".tmp")
+    rec.save(tmp)
+    rec.log("trials", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+    return rec, tmp
+
+
+def close_recording(rec: rr.RecordingStream, tmp: Path, out_rrd) -> Path:
+    """Flush, disconnect and move the finished recording to ``out_rrd`` (atomic rename)."""
+    rec.flush()
+    rec.disconnect()
+    out = Path(out_rrd)
+    Path(tmp).replace(out)
+    return out
+
+
+def record_trials(out_rrd, trials: Sequence[Mapping]) -> Path:
+    """Write several trials to one ``.rrd``: each a mapping with ``trial`` and the keyword
+    arguments of `log_trial` (``ticks``, ``goal``, optional ``object_name``, ``images``,
+    ``symmetry``, ``socket``, ``success``, ``summary``). Nothing is left at ``out_rrd`` on error."""
+    rec, tmp = open_recording(out_rrd)
+    try:
+        for tr in trials:
+            kw = {k: v for k, v in tr.items() if k != "trial"}
+            log_trial(rec, tr["trial"], **kw)
+    except BaseException:
+        rec.disconnect()
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return close_recording(rec, tmp, out_rrd)

@@ -744,6 +744,60 @@ def test_rerun_export(tmp_path):
         assert needle in summary, needle
 
 
+def test_rerun_log_trial_of_a_real_rollout(tmp_path):
+    """A c2f rollout in the workcell with a noisy ground-truth predictor (8 samples per call),
+    logged with log_trial from policy.evaluate's per-tick hook, then read back with rerun's
+    own reader: both views, the TCP / goal transforms, predicted vs true Δp, the phase and
+    the samples are there, one row per iteration."""
+    from dataclasses import asdict
+
+    from rerun.chunk import RrdReader
+
+    from data.rerun_export import log_trial, open_recording, close_recording
+    from policy.evaluate import EvalConfig, make_workcell, run_trial
+    from sim.objects import resolve_object
+
+    cfg = EvalConfig(trials=1, controller="c2f", seed=0)
+    rng = np.random.default_rng(0)
+    box = {}
+
+    def predictor(a, b):  # Δp from the true goal, with diffusion-like spread
+        wc = box["wc"]
+        d = ominus(wc.goal_true(), wc.tcp_pose(), wc.symmetry)
+        return d + rng.normal(0, [0.002, 0.002, 0.001, 0.02], size=(8, 4))
+
+    spec = resolve_object("rectangle")
+    wc = box["wc"] = make_workcell(spec, cfg, predictor)
+    ticks, views = [], []
+
+    def on_tick(t):
+        ticks.append(asdict(t))
+        views.append(wc.render())
+    try:
+        rec_trial = run_trial(wc, predictor, cfg, 0, on_tick=on_tick)
+        goal, socket = wc.goal_true(), wc.socket_pose
+    finally:
+        wc.close()
+    assert len(ticks) >= 2 and {t["phase"] for t in ticks} & {1, 2}
+    rec, tmp = open_recording(tmp_path / "eval.rrd")
+    base = log_trial(rec, 0, ticks, goal=goal, symmetry=spec.symmetry, object_name=spec.name, images=views,
+                     socket=socket, success=rec_trial["success"], summary=rec_trial)
+    out = close_recording(rec, tmp, tmp_path / "eval.rrd")
+    assert base == "trials/000_rectangle" and out.exists() and not tmp.exists()
+    summary = RrdReader(out).store().summary()
+    n = len(ticks)
+    for needle in (f"{base}/wrist_a", f"{base}/wrist_b", f"{base}/world/tcp rows={n}", f"{base}/world/goal",
+                   f"{base}/delta_p/pred/dx_mm rows={n}", f"{base}/delta_p/true/dpsi_deg rows={n}",
+                   f"{base}/phase rows={n}", f"{base}/world/samples", f"{base}/summary",
+                   "Transform3D:translation", "Image:buffer", "Points3D:positions", "Scalars:scalars",
+                   "sim_time", "iteration"):
+        assert needle in summary, needle
+    entities = sorted({line.split()[0] for line in summary.splitlines() if line.strip()})
+    print("\n".join(entities))
+    with pytest.raises(ValueError, match="missing"):
+        log_trial(rec, 1, [{"t_sim": 0.0}], goal=goal)
+
+
 def test_reader_accepts_compressed_chunks(tmp_path):
     """Files re-chunked by other tools (zstd) still read, images included."""
     from mcap.reader import make_reader
