@@ -23,7 +23,7 @@ from mcap_protobuf.schema import build_file_descriptor_set
 from sim.pose import ominus
 
 from ..sample import EpisodeMeta, Sample
-from . import frames
+from .frames import calibration_msg, camera_mounts, transforms_msg
 from .format import (EPISODE_JSON_SCHEMA, LABEL_JSON_SCHEMA, LIBRARY, METADATA_NAME, OUTCOME_JSON_SCHEMA,
                      OUTCOME_METADATA_NAME, OUTCOMES, PARTIAL_SUFFIX, SIM_EPOCH_NS, TOPIC_CALIBRATIONS, TOPIC_EPISODE,
                      TOPIC_GOAL, TOPIC_IMAGES, TOPIC_LABEL, TOPIC_OUTCOME, TOPIC_TCP, TOPIC_TF, _final_path,
@@ -137,16 +137,16 @@ class EpisodeWriter:
         self._w.add_message(self._ch_goal, SIM_EPOCH_NS, _pose_msg(self._goal, SIM_EPOCH_NS), SIM_EPOCH_NS, 0)
         self._goal_seq = 1
         # viewer frames (format_version 2): fixed intrinsics once, the frame tree at start and per sample
-        self._mounts = frames.camera_mounts(meta)
+        self._mounts = camera_mounts(meta)
         for cam in (0, 1):
-            self._w.add_message(self._ch_cal[cam], SIM_EPOCH_NS, frames.calibration_msg(meta, cam, SIM_EPOCH_NS),
+            self._w.add_message(self._ch_cal[cam], SIM_EPOCH_NS, calibration_msg(meta, cam, SIM_EPOCH_NS),
                                 SIM_EPOCH_NS, 0)
         self._w.add_message(self._ch_tf, SIM_EPOCH_NS, self._tf(SIM_EPOCH_NS), SIM_EPOCH_NS, 0)
         self._flush()
 
     # -- internals ------------------------------------------------------------------------
     def _tf(self, ns: int, T_world_tcp=None) -> bytes:
-        return frames.transforms_msg(ns, p_goal=self._goal, T_world_socket=self.meta.T_world_socket,
+        return transforms_msg(ns, p_goal=self._goal, T_world_socket=self.meta.T_world_socket,
                                      mounts=self._mounts, T_world_tcp=T_world_tcp)
 
     def _flush(self) -> None:
