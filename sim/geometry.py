@@ -36,8 +36,8 @@ MM = 1e-3
 SIMPLIFY_ABOVE_VERTICES = 128
 SIMPLIFY_MM = 0.01
 #: Most outline vertices (after simplification) an object may have. Each becomes a plug
-#: piece edge and about two socket wall pieces; at this limit a model builds in about a
-#: second (docs/OBJECTS.md).
+#: piece edge and about two socket wall pieces; the limit bounds the model build and the
+#: number of geoms the simulation collides (docs/OBJECTS.md).
 MAX_OUTLINE_VERTICES = 400
 
 
@@ -160,7 +160,13 @@ def hole_polygon(spec) -> Polygon:
     if c > 0:
         # Mitre joins keep sharp corners sharp, as a machined hole would be.
         g = g.buffer(c, join_style="mitre", mitre_limit=10.0)
-    return _orient_ccw(g.simplify(1e-4, preserve_topology=True))
+    g = g.simplify(1e-4, preserve_topology=True)
+    # A notch narrower than twice the clearance closes, leaving sub-micron slits the
+    # convex wall builder cannot take; a hole convex within 1e-4 of its area is its hull.
+    excess = g.convex_hull.area - g.area
+    if 1e-9 * g.area < excess <= 1e-4 * max(1.0, g.area):
+        g = g.convex_hull
+    return _orient_ccw(g)
 
 
 # ------------------------------------------------------------- convex decomposition
@@ -380,11 +386,22 @@ def _general_hole_walls(hole: Polygon, material: Polygon, depth, chamfer, top=0.
     normals = _edge_normals(xy)
     thick = np.zeros(n)
     walls, covered = [], []
+    shapely.prepare(material)   # fast exact containment first; the area test where it fails
+
+    def near(pts, pad=0.5):
+        # The material clipped to a box around a candidate piece: the same difference as
+        # with the whole block, but against a few vertices instead of the whole outline
+        # (a 400-vertex hole: 3 s -> a fraction of it).
+        lo, hi = np.min(pts, axis=0) - pad, np.max(pts, axis=0) + pad
+        return shapely.clip_by_rect(material, lo[0], lo[1], hi[0], hi[1])
+
     for i in range(n):
         j = (i + 1) % n
+        local = near([xy[i], xy[j], xy[j] + 3.0 * normals[i], xy[i] + 3.0 * normals[i]])
         for t in (3.0, 2.0, 1.5, 1.0, 0.7, 0.5, 0.3, 0.15):
             strip = Polygon([xy[i], xy[j], xy[j] + t * normals[i], xy[i] + t * normals[i]])
-            if strip.difference(material).area < 1e-5 * max(strip.area, 1e-9) + 1e-9:
+            if (shapely.contains(material, strip)
+                    or strip.difference(local).area < 1e-5 * max(strip.area, 1e-9) + 1e-9):
                 thick[i] = t
                 break
         t = thick[i]
@@ -414,9 +431,11 @@ def _general_hole_walls(hole: Polygon, material: Polygon, depth, chamfer, top=0.
             continue
         bis = normals[h] + normals[i]
         bis /= np.linalg.norm(bis)
+        local = near([xy[i], xy[i] + t * normals[h], xy[i] + t * bis, xy[i] + t * normals[i]])
         for tt in (t, 0.7 * t, 0.5 * t, 0.3 * t):
             fan = Polygon([xy[i], xy[i] + tt * normals[h], xy[i] + tt * bis, xy[i] + tt * normals[i]])
-            if fan.is_valid and fan.difference(material).area < 1e-5 * fan.area + 1e-9:
+            if fan.is_valid and (shapely.contains(material, fan)
+                                 or fan.difference(local).area < 1e-5 * fan.area + 1e-9):
                 break
         else:
             continue
@@ -449,7 +468,9 @@ def socket_geometry(spec) -> SocketGeometry:
         walls, covered = _general_hole_walls(hole, material, depth, chamfer)
         # Overlap the fill slightly with the walls so no crack opens between them, but
         # keep it off the hole's edge: a sliver there would stand as a ridge in the mouth.
-        keep_out = unary_union([covered.buffer(-0.05, join_style="mitre"),
+        # (Snapped to a 1 nm grid first: GEOS's mitred buffer divides by zero on the
+        # near-collinear edges the union of strips and fans leaves.)
+        keep_out = unary_union([shapely.set_precision(covered, 1e-6).buffer(-0.05, join_style="mitre"),
                                 hole.buffer(0.1, join_style="mitre")])
         rest = material.difference(keep_out)
         # Arc-shaped boundaries make many slivers; the fill sits >= t away from the hole,

@@ -717,6 +717,9 @@ def draw_object(seed: int, index: int, attempt: int = 0, families: list[str] | N
         return base
     clearance = _r(rng.uniform(*CLEARANCE_MM), 2)
     hole = g.buffer(clearance, join_style="mitre", mitre_limit=10.0)
+    if symmetry_order(hole) != sym:
+        base.reason = f"the {clearance} mm clearance fills the features (the hole's symmetry is not {sym})"
+        return base
     op = ObjectParams.draw(rng, hole.bounds, clearance)
     if op is None:
         base.reason = "the hole does not fit a 60 mm housing"

@@ -241,3 +241,30 @@ def test_polygon_plugs_below_the_feature_minimum_are_refused(profile):
                      f"profile = {profile}").replace("symmetry = 6", "symmetry = 1")
     with pytest.raises(ObjectFileError, match=r"too thin.*narrower than 0.5 mm.*must exceed 0.5 mm"):
         parse_object(t)
+
+
+def test_notches_closed_by_the_clearance_still_build():
+    """A gear whose 1.6 mm notches close under 0.81 mm of clearance: the grown hole keeps
+    sub-micron slits, and the convex wall builder raised a GEOS TopologyException."""
+    import math
+
+    from shapely import affinity
+    from shapely.geometry import Point, box
+
+    g = Point(0, 0).buffer(13.18, quad_segs=24)
+    for k in range(5):
+        a = 72.0 * k
+        n = affinity.rotate(box(11.58, -0.8, 14.0, 0.8), a, origin=(0, 0))
+        g = g.difference(n)
+    pts = ", ".join(f"[{x:.3f}, {y:.3f}]" for x, y in list(g.exterior.coords)[:-1])
+    t = BASE.replace(
+        'profile = { kind = "polygon", points_mm = [[6,0],[3,5.196],[-3,5.196],[-6,0],[-3,-5.196],[3,-5.196]] }',
+        f'profile = {{ kind = "polygon", points_mm = [{pts}] }}').replace(
+        "symmetry = 6", "symmetry = 1").replace("clearance_mm = 0.5", "clearance_mm = 0.81").replace(
+        "outer_mm = [40, 40, 20]", "outer_mm = [60, 58, 20]")
+    o = parse_object(t)
+    sg = socket_geometry(o)
+    hole = hole_polygon(o)
+    assert hole.is_valid and abs(hole.area - math.pi * (13.18 + 0.81) ** 2) < 0.02 * hole.area
+    for v in sg.walls + sg.fill:
+        assert MultiPoint((v[:, :2] * 1000).tolist()).convex_hull.intersection(hole.buffer(-0.01)).area < 1e-2

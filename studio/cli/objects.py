@@ -78,7 +78,7 @@ def cmd_objects_distance(a) -> int:
     among them (aligned IoU, sim.shape_distance)."""
     from sim.objects import ObjectFileError, load_object_file
     from sim.shape_distance import heldout_neighbours_report, nearest_heldout_report
-    from studio.cli.common import die, resolve, write_json
+    from studio.cli.common import command_line, die, resolve, write_json
 
     specs = []
     for item in a.objects:
@@ -94,7 +94,8 @@ def cmd_objects_distance(a) -> int:
     if not specs:
         die("no objects given (names, .toml files or directories of them)")
     out = {"objects": nearest_heldout_report(specs), "heldout": heldout_neighbours_report(specs),
-           "measure": "IoU after the best rotation and translation at the same scale"}
+           "measure": "IoU after the best rotation and translation at the same scale",
+           "command": command_line()}
     for r in out["heldout"]:
         print(f"{r['heldout']:16s} nearest {r['nearest']} IoU {r['iou']:.3f}")
     if a.json:
