@@ -1,13 +1,20 @@
 """Dataset panel: episodes with counts and tags; scrub frames (both images + labels); tag
-good / bad; delete with undo; relabel against the current goal (a goal override in the
-index: Δp is derived from stored poses when read, so nothing is recollected)."""
+good / bad; delete with undo; relabel against the current goal with undo (a goal override
+in the index: Δp is derived from stored poses when read, so nothing is recollected).
+
+Relabelling is refused for episodes recorded at another socket placement unless the
+override box is ticked (then the answer warns). The list refreshes by itself when a
+recording or a job finishes, and every 15 s."""
 from __future__ import annotations
+
+import time
 
 import numpy as np
 
 from web_panels.base import Panel, upscale
 
 BLANK = np.full((192, 192, 3), 30, np.uint8)
+AUTO_REFRESH_S = 15.0
 
 
 class DatasetPanel(Panel):
@@ -16,56 +23,89 @@ class DatasetPanel(Panel):
     def build(self) -> None:
         g = self.gui
         self.ds = g.add_dropdown("Dataset", ["—"])
-        self.refresh_btn = g.add_button("Refresh list")
         self.ep = g.add_dropdown("Episode", ["—"])
         self.summary = g.add_markdown("")
         self.frame = g.add_slider("Frame", min=0, max=1, step=1, initial_value=0)
         self.img_a = g.add_image(BLANK, label="wrist_a", format="jpeg")
         self.img_b = g.add_image(BLANK, label="wrist_b", format="jpeg")
         self.labels = g.add_markdown("")
-        self.good = g.add_button("Tag good", color="green")
-        self.bad = g.add_button("Tag bad", color="orange")
-        self.untag = g.add_button("Clear good/bad")
-        self.delete = g.add_button("Delete episode", color="red")
-        self.undo = g.add_button("Undo delete")
-        self.relabel = g.add_button("Relabel episode (current goal)")
-        self.relabel_all = g.add_button("Relabel all of this object")
+        self.tags = g.add_button_group("Tag", ("good", "bad", "clear"))
+        with g.add_folder("Relabel (against the current goal)", expand_by_default=True):
+            self.relabel = g.add_button("Relabel this episode")
+            self.relabel_all = g.add_button("Relabel all of this object")
+            self.override = g.add_checkbox("Override: also episodes of another socket placement", initial_value=False)
+            self.relabel_undo = g.add_button("Undo relabel")
+        with g.add_folder("Delete", expand_by_default=False):
+            self.delete = g.add_button("Delete this episode (undoable)", color="red")
+            self.undo = g.add_button("Undo delete")
+        self.refresh_btn = g.add_button("Refresh list")
         self._episodes: dict[str, dict] = {}
         self._ds_names: list[str] = []
+        self._select_after: str | None = None      # episode id to select on the next reload
+        self._last_key = None
+        self._next_auto = 0.0
 
         self.refresh_btn.on_click(lambda ev: self.reload(ev))
         self.ds.on_update(lambda ev: self.reload(ev, keep_ds=True))
         self.ep.on_update(lambda ev: self._select(ev))
         self.frame.on_update(lambda ev: self._show_frame(ev))
-        self.good.on_click(lambda ev: self._tag(ev, add=["good"], remove=["bad"]))
-        self.bad.on_click(lambda ev: self._tag(ev, add=["bad"], remove=["good"]))
-        self.untag.on_click(lambda ev: self._tag(ev, add=[], remove=["good", "bad"]))
+
+        @self.tags.on_click
+        def _(ev):
+            v = ev.target.value
+            if v == "good":
+                self._tag(ev, add=["good"], remove=["bad"])
+            elif v == "bad":
+                self._tag(ev, add=["bad"], remove=["good"])
+            else:
+                self._tag(ev, add=[], remove=["good", "bad"])
 
         @self.delete.on_click
         def _(ev):
             eid = self._eid()
             if eid:
+                self._select_after = eid          # Undo brings it back selected
                 self.ctx.run(ev, "ds_delete", dataset=self.ds.value, episodes=[eid],
-                             on_ok=lambda r: self.reload(ev, keep_ds=True), ok_title="deleted (undo possible)")
+                             on_ok=lambda r: self.reload(ev, keep_ds=True),
+                             ok_title="episode deleted (Undo delete brings it back)")
 
         @self.undo.on_click
         def _(ev):
-            self.ctx.run(ev, "ds_undo", dataset=self.ds.value, on_ok=lambda r: self.reload(ev, keep_ds=True))
+            def ok(r):
+                if r.get("restored"):
+                    self._select_after = r["restored"][0]
+                self.reload(ev, keep_ds=True)
+            self.ctx.run(ev, "ds_undo", dataset=self.ds.value, on_ok=ok, ok_title="restored")
 
         @self.relabel.on_click
         def _(ev):
             eid = self._eid()
             if eid:
+                self._select_after = eid
                 self.ctx.run(ev, "ds_relabel", dataset=self.ds.value, episodes=[eid],
-                             on_ok=lambda r: self.reload(ev, keep_ds=True), ok_title="relabelled")
+                             override=bool(self.override.value), on_ok=lambda r: self._relabelled(ev, r))
 
         @self.relabel_all.on_click
         def _(ev):
+            self._select_after = self._eid()
             self.ctx.run(ev, "ds_relabel", dataset=self.ds.value, episodes=None,
-                         on_ok=lambda r: (self.ctx.notify(ev, "relabelled", f"{len(r['relabelled'])} episodes"),
-                                          self.reload(ev, keep_ds=True)))
+                         override=bool(self.override.value), on_ok=lambda r: self._relabelled(ev, r))
+
+        @self.relabel_undo.on_click
+        def _(ev):
+            self._select_after = self._eid()
+            self.ctx.run(ev, "ds_relabel_undo", dataset=self.ds.value, ok_title="relabel undone",
+                         on_ok=lambda r: self.reload(ev, keep_ds=True))
 
     # ---------------------------------------------------------------- helpers
+    def _relabelled(self, ev, r) -> None:
+        n = len(r["relabelled"])
+        if r.get("warning"):
+            self.ctx.notify(ev, f"relabelled {n} episodes — check them", r["warning"], error=True)
+        else:
+            self.ctx.notify(ev, f"relabelled {n} episode{'s' if n != 1 else ''}", "Undo relabel restores the old labels")
+        self.reload(ev, keep_ds=True)
+
     def _eid(self) -> str | None:
         lab = self.ep.value
         return None if lab not in self._episodes else self._episodes[lab]["id"]
@@ -73,7 +113,7 @@ class DatasetPanel(Panel):
     @staticmethod
     def _label(e: dict) -> str:
         tags = ",".join(t for t in e["tags"] if t) or "-"
-        return f"{e['kind']} · {e['samples']} · {tags} · {e['id'][:8]}"
+        return f"{e['kind']} · {e['samples']} · {tags}{' · relabelled' if e['relabelled'] else ''} · {e['id'][:8]}"
 
     def reload(self, ev=None, keep_ds: bool = False) -> None:
         def got_list(lst):
@@ -87,11 +127,13 @@ class DatasetPanel(Panel):
                 self.ctx.run(ev, "ds_episodes", dataset=self.ds.value, on_ok=got_eps)
 
         def got_eps(eps):
-            prev = self._eid()
+            want = self._select_after or self._eid()
+            self._select_after = None
             self._episodes = {self._label(e): e for e in eps}
             labels = list(self._episodes) or ["—"]
-            self.ep.options = tuple(labels)
-            sel = next((lab for lab, e in self._episodes.items() if e["id"] == prev), labels[0])
+            if tuple(self.ep.options) != tuple(labels):
+                self.ep.options = tuple(labels)
+            sel = next((lab for lab, e in self._episodes.items() if e["id"] == want), labels[0])
             self.ep.value = sel
             self._select(ev)
 
@@ -104,7 +146,7 @@ class DatasetPanel(Panel):
             return
         self.summary.content = (f"**{e['object']}** {e['kind']} · **{e['samples']}** samples · {e['duration_s']:.1f} s · "
                                 f"{e['hz']:.0f} Hz  \ntags: {', '.join(e['tags']) or '—'}"
-                                f"{' · relabelled' if e['relabelled'] else ''}  \n`{e['file']}`")
+                                f"{' · **relabelled**' if e['relabelled'] else ''}  \n`{e['file']}`")
         n = max(1, e["samples"] - 1)
         self.frame.max = n
         if self.frame.value > n:
@@ -134,13 +176,17 @@ class DatasetPanel(Panel):
     def _tag(self, ev, add, remove) -> None:
         eid = self._eid()
         if eid:
+            self._select_after = eid
             self.ctx.run(ev, "ds_tag", dataset=self.ds.value, episode=eid, add=add, remove=remove,
                          on_ok=lambda r: self.reload(ev, keep_ds=True))
 
-    def on_workcell(self, wc) -> None:
-        pass
-
     def refresh(self, snap: dict) -> None:
-        if not self._ds_names:
-            self._ds_names = ["…"]
-            self.reload(None)
+        """Reload by itself when a recording was saved or a job ended, and every 15 s."""
+        rec = snap["recording"]
+        jobs = tuple((j.id, j.state) for j in self.ctx.app.jobs.list())
+        key = (tuple(rec.get("files", [])), rec.get("active"), jobs)
+        now = time.monotonic()
+        if key != self._last_key or now >= self._next_auto:
+            self._last_key = key
+            self._next_auto = now + AUTO_REFRESH_S
+            self.reload(None, keep_ds=True)

@@ -14,17 +14,22 @@ class GoalPanel(Panel):
         g.add_markdown("Mate the plug in the socket (Teleop), then register the pose as p_goal — "
                        "or let the scripted guided insertion do it.")
         self.reg = g.add_button("Register goal (current pose)")
+        self.anyway = g.add_checkbox("Register anyway if not seated (marked unseated)", initial_value=False)
         self.auto = g.add_button("Register goal (auto)")
         self.ghost = g.add_checkbox("Show goal ghost", initial_value=True)
         self.info = g.add_markdown("no goal registered")
 
         @self.reg.on_click
         def _(ev):
-            self.ctx.run(ev, "goal", mode="current", ok_title="goal registered")
+            force = bool(self.anyway.value)
+            self.ctx.run(ev, "goal", mode="current", force=force,
+                         on_ok=lambda r: self.ctx.notify(ev, "goal registered, NOT seated", r["warning"], error=True)
+                         if not r["seated"] else self.ctx.notify(ev, "goal registered", "plug seated"))
 
         @self.auto.on_click
         def _(ev):
-            self.ctx.run(ev, "goal", mode="auto", ok_title="goal registered (auto)")
+            self.ctx.run(ev, "goal", mode="auto", ok_title="goal registered (auto)",
+                         busy="Registering the goal (scripted guided insertion)")
 
         @self.ghost.on_update
         def _(ev):
@@ -40,5 +45,8 @@ class GoalPanel(Panel):
         else:
             md = (f"**goal** ({gl['mode']}) {pose_md(gl['p_goal'])}  \n"
                   f"error vs ground truth: **{gl['error_mm']:.3f} mm**, {gl['error_deg']:.2f}°  \n"
-                  f"plug seated when registered: {'yes' if gl['inserted'] else '**no**'}")
+                  + ("plug seated when registered: yes" if gl["inserted"] else
+                     "⚠ **registered anyway: the plug was NOT seated** — labels use this pose"))
+        md += ("  \nnow: the plug **is seated**, the current pose can be registered" if snap["inserted"] else
+               "  \nnow: the plug is not seated (mate it with Teleop first, or use auto)")
         self.set_if_changed(self.info, "content", md)

@@ -14,7 +14,7 @@ class RecordPanel(Panel):
         g = self.gui
         g.add_markdown("Needs a registered goal. Drag the plug around the hole (±1 cm, touching to "
                        "inserted) while recording; frames go to the dataset below.")
-        self.dataset = g.add_text("Dataset", "")
+        self.dataset = g.add_text("Dataset (follows the object)", "")
         self.near = g.add_button("Move above the goal")
         self.start = g.add_button("Start recording", color="red")
         self.stop = g.add_button("Stop recording")
@@ -36,11 +36,10 @@ class RecordPanel(Panel):
                 self.ctx.notify(ev, "no goal", "register a goal first", error=True)
                 return
             p = np.asarray(gl["p_goal"]) + np.array([0, 0, 0.025, 0])
-            self.ctx.view.panels["teleop"].send_target(ev, p.tolist())
+            self.ctx.view.panels["teleop"].send_target(ev, p.tolist(), source="panel")
 
     def on_workcell(self, wc) -> None:
-        if not self.dataset.value:
-            self.dataset.value = wc.spec.name
+        self.auto_name_field(self.dataset, wc.spec.name)
 
     def refresh(self, snap: dict) -> None:
         r = snap["recording"]

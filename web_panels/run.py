@@ -2,8 +2,12 @@
 true Δp and of the controller phase; diffusion samples as ghost frames in the 3-D view
 (each sample k drawn at p ⊕ Δp_k); success or failure.
 
-Δx, Δy, Δz in mm and Δψ in degrees, in the TCP yaw frame at each iteration (SPEC §1).
-Phases: 1 coarse alignment, 2 fine vertical, 3 close contact (SPEC §6).
+Δx, Δy, Δz in mm and Δψ in degrees, in the TCP yaw frame at each iteration (SPEC §1),
+on an arcsinh axis (linear within ±0.5 mm / °, logarithmic beyond), so the sub-millimetre
+fine phase stays readable next to the first coarse step of several centimetres.
+Phases: 1 coarse alignment, 2 fine vertical, 3 close contact (SPEC §6), one named series
+each. Plots are compact and the options folded, so the four Δp plots and the phase fit a
+1440 x 900 screen.
 """
 from __future__ import annotations
 
@@ -14,6 +18,12 @@ import numpy as np
 from web_panels.base import Panel
 
 COMPONENTS = (("Δx (mm)", 1000.0), ("Δy (mm)", 1000.0), ("Δz (mm)", 1000.0), ("Δψ (deg)", 180.0 / np.pi))
+PHASES = ((1, "1 coarse", "#f08c00"), (2, "2 fine z", "#1971c2"), (3, "3 contact", "#2f9e44"))
+#: The controllers, named for what they are (value: the API's controller name).
+CONTROLLER_LABELS = {"c2f": "c2f: coarse-to-fine policy",
+                     "direct": "direct: straight move to the prediction",
+                     "oracle": "oracle: pose estimate (3 mm noise) + one move"}
+_LABEL_TO_CONTROLLER = {v: k for k, v in CONTROLLER_LABELS.items()}
 
 
 class RunPanel(Panel):
@@ -21,31 +31,36 @@ class RunPanel(Panel):
 
     def build(self) -> None:
         g = self.gui
-        self.controller = g.add_dropdown("Controller", ("c2f", "direct", "oracle"), initial_value="c2f")
-        self.seed = g.add_number("Seed", 0, min=0, max=2**31 - 1, step=1)
-        self.random_start = g.add_checkbox("Random start (eval region)", initial_value=True)
-        self.speed = g.add_slider("Speed (x real time)", min=0.5, max=10.0, step=0.5, initial_value=2.0)
+        self.controller = g.add_dropdown("Controller", tuple(CONTROLLER_LABELS.values()),
+                                         initial_value=CONTROLLER_LABELS["c2f"])
         self.insert = g.add_button("Insert", color="green")
-        self.stop = g.add_button("Stop insertion", color="red")
-        self.ghosts = g.add_checkbox("Show sample ghosts", initial_value=True)
+        self.stop = g.add_button("Stop insertion (any client)", color="red")
         self.info = g.add_markdown("")
         self._lock = threading.Lock()
         self._reset_data()
         series = lambda: ({"label": "iter"}, {"label": "pred", "stroke": "#e8590c", "width": 2},
                           {"label": "true", "stroke": "#1c7ed6", "width": 2})
+        axes = ({"size": 26}, {"size": 46})
         self.plots = []
         for i, (label, _) in enumerate(COMPONENTS):
-            self.plots.append(g.add_uplot(self._data(i), series(), title=label, height=130,
-                                          scales={"x": {"time": False}}))
-        self.phase_plot = g.add_uplot(self._phase_data(),
-                                      ({"label": "iter"}, {"label": "phase", "stroke": "#2f9e44", "width": 2}),
-                                      title="controller phase (1 coarse, 2 fine z, 3 contact)", height=110,
-                                      scales={"x": {"time": False}, "y": {"auto": False, "range": [0.5, 3.5]}})
+            self.plots.append(g.add_uplot(self._data(i), series(), title=f"{label}, arcsinh axis", height=112,
+                                          axes=axes, legend={"show": i == 0},
+                                          scales={"x": {"time": False}, "y": {"distr": 4, "asinh": 0.5}}))
+        self.phase_plot = g.add_uplot(
+            self._phase_data(), ({"label": "iter"}, *({"label": n, "stroke": c, "width": 6} for _, n, c in PHASES)),
+            title="controller phase", height=96, axes=axes,
+            scales={"x": {"time": False}, "y": {"auto": False, "range": [0.5, 3.5]}})
+        with g.add_folder("Options", expand_by_default=False):
+            self.seed = g.add_number("Seed", 0, min=0, max=2**31 - 1, step=1)
+            self.random_start = g.add_checkbox("Random start (eval region)", initial_value=True)
+            self.speed = g.add_slider("Speed (x real time)", min=0.5, max=10.0, step=0.5, initial_value=2.0)
+            self.ghosts = g.add_checkbox("Show sample ghosts", initial_value=True)
 
         @self.insert.on_click
         def _(ev):
-            self.ctx.run(ev, "insert", controller=self.controller.value, seed=int(self.seed.value),
-                         random_start=bool(self.random_start.value), speed=float(self.speed.value))
+            self.ctx.run(ev, "insert", controller=_LABEL_TO_CONTROLLER[self.controller.value],
+                         seed=int(self.seed.value), random_start=bool(self.random_start.value),
+                         speed=float(self.speed.value))
 
         @self.stop.on_click
         def _(ev):
@@ -74,9 +89,11 @@ class RunPanel(Panel):
         return (x, p, t)
 
     def _phase_data(self):
+        """x, then one series per phase: its number where the controller was in it, else NaN."""
         if not self.it:
-            return (np.array([0.0, 1.0]), np.full(2, np.nan))
-        return (np.asarray(self.it, float), np.asarray(self.phase, float))
+            return (np.array([0.0, 1.0]), *(np.full(2, np.nan) for _ in PHASES))
+        ph = np.asarray(self.phase, float)
+        return (np.asarray(self.it, float), *(np.where(ph == k, ph, np.nan) for k, _, _ in PHASES))
 
     def on_run_start(self, run) -> None:
         with self._lock:
@@ -98,8 +115,10 @@ class RunPanel(Panel):
             self.phase_plot.data = self._phase_data()
 
     def on_run_end(self, run) -> None:
+        """The insertion ended (any way): clear its sample ghosts and waypoint from the view."""
         v = self.ctx.view
         v.samples.visible = False
+        v.run_target.visible = False
 
     def refresh(self, snap: dict) -> None:
         pol = snap["policy"]

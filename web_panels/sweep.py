@@ -32,6 +32,15 @@ class JobTracker:
         return j
 
 
+def job_error_md(j: dict) -> str:
+    """A job's ending in plain words: a cancel is not an error."""
+    if j["state"] == "cancelled":
+        return "  \ncancelled: what was made before the cancel is kept"
+    if j["state"] == "failed" and j.get("error"):
+        return f"  \n**failed**: {j['error']}"
+    return ""
+
+
 class SweepPanel(Panel):
     key, title = "sweep", "Sweep"
 
@@ -40,13 +49,19 @@ class SweepPanel(Panel):
         g.add_markdown("Random collision-free poses ±8 cm / ±40° around the goal, 1–12 cm above it, "
                        "captured at 15 Hz while the arm moves. Needs a registered goal.")
         self.samples = g.add_number("Samples", 300, min=1, max=100000, step=10)
-        self.seed = g.add_number("Seed", 0, min=0, max=2**31 - 1, step=1)
-        self.dataset = g.add_text("Dataset", "")
+        self.seed = g.add_number("Seed (follows the scene's)", 0, min=0, max=2**31 - 1, step=1)
+        self.dataset = g.add_text("Dataset (follows the object)", "")
         self.start = g.add_button("Start sweep")
         self.cancel = g.add_button("Cancel sweep", color="gray")
         self.bar = g.add_progress_bar(0.0, animated=False)
         self.info = g.add_markdown("no sweep yet")
         self.track = JobTracker(self, self.bar, self.info, "sweep")
+        self._seed_edited = False
+
+        @self.seed.on_update
+        def _(ev):
+            if ev.client_id is not None:
+                self._seed_edited = True
 
         @self.start.on_click
         def _(ev):
@@ -62,10 +77,12 @@ class SweepPanel(Panel):
                 self.ctx.app.jobs.cancel(self.track.job_id)
 
     def on_workcell(self, wc) -> None:
-        if not self.dataset.value:
-            self.dataset.value = wc.spec.name
+        self.auto_name_field(self.dataset, wc.spec.name)
+        self._seed_edited = False
 
     def refresh(self, snap: dict) -> None:
+        if not self._seed_edited:
+            self.set_if_changed(self.seed, "value", int(snap["seed"]))
         j = self.track.refresh()
         if j is None:
             return
@@ -76,6 +93,5 @@ class SweepPanel(Panel):
         if j["result"]:
             r = j["result"]
             md += f"  \n{r['samples']} samples, {r['targets']} targets into `{r['dataset']}`"
-        if j["error"]:
-            md += f"  \nerror: {j['error']}"
+        md += job_error_md(j)
         self.set_if_changed(self.info, "content", md)

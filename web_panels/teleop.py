@@ -1,14 +1,42 @@
-"""Teleop panel: the drag gizmo (x, y, z, yaw through IK), typed targets, speed, limits, stop.
+"""Teleop panel: the drag gizmo (x, y, z, yaw through IK), typed targets, jog buttons, speed,
+limits, stop.
 
-The gizmo in the 3-D view sits at the TCP (plug tip). Dragging it sends a target per
-update; the sim follows at the set speed (bounded by the Workcell's 0.15 m/s) and clamps
-the target to the workspace limits. One client drives at a time.
+The gizmo in the 3-D view sits at the measured TCP (plug tip): the studio snaps it there
+whenever the arm moves by other means (typed target, "Move above the goal", a run, a
+reset). A drag commands the TCP *as it was when grabbed* plus the drag's displacement
+(re-anchored on grab), so a gizmo that was left somewhere else never makes the arm jump.
+The sim follows at the set speed (bounded by the Workcell's 0.15 m/s) and clamps the target
+to the workspace limits. One client drives at a time; STOP is accepted from every client.
 """
 from __future__ import annotations
 
 import math
 
+import numpy as np
+
 from web_panels.base import Panel, pose_md
+
+#: Jog steps (mm; yaw steps in degrees are the same numbers).
+JOG_STEPS_MM = (0.5, 1.0, 5.0)
+
+
+class GizmoAnchor:
+    """Turns gizmo poses of one drag into TCP targets: target = TCP at grab + (pose − pose
+    at grab), yaw likewise (wrapped). Poses (x, y, z, psi), world, m / rad."""
+
+    def __init__(self):
+        self.grab: tuple[np.ndarray, np.ndarray] | None = None
+
+    def target(self, phase: str, pose, tcp_now) -> list[float]:
+        pose = np.asarray(pose, float)
+        if phase == "start" or self.grab is None:
+            self.grab = (pose.copy(), np.asarray(tcp_now, float).copy())
+        g0, t0 = self.grab
+        out = t0 + (pose - g0)
+        out[3] = t0[3] + math.remainder(pose[3] - g0[3], 2 * math.pi)
+        if phase == "end":
+            self.grab = None
+        return [float(x) for x in out]
 
 
 class TeleopPanel(Panel):
@@ -17,18 +45,26 @@ class TeleopPanel(Panel):
     def build(self) -> None:
         g = self.gui
         g.add_markdown("Drag the gizmo on the gripper: arrows / planes move x, y, z; the ring turns yaw "
-                       "(tilts are ignored). Targets are clamped to the workspace.")
+                       "(tilts are ignored). Or jog in small steps below. Targets are clamped to the workspace.")
         self.speed = g.add_slider("Speed (mm/s)", min=5, max=150, step=5, initial_value=50)
-        self.stop = g.add_button("STOP", color="red")
-        with g.add_folder("Typed target", expand_by_default=False):
-            self.tx = g.add_number("x (mm)", 550.0, step=1.0)
-            self.ty = g.add_number("y (mm)", 0.0, step=1.0)
-            self.tz = g.add_number("z (mm)", 120.0, step=1.0)
-            self.tyaw = g.add_number("yaw (deg)", 0.0, step=1.0)
+        self.stop = g.add_button("STOP (any client, any time)", color="red")
+        with g.add_folder("Jog (steps from the measured TCP)", expand_by_default=True):
+            self.step = g.add_dropdown("Step (mm / °)", [f"{s:g}" for s in JOG_STEPS_MM], initial_value="1")
+            self.jog_buttons = {}
+            for row in (("x−", "x+", "y−", "y+"), ("z−", "z+", "yaw−", "yaw+")):
+                grp = g.add_button_group("", row)
+                grp.on_click(lambda ev: self.jog(ev, ev.target.value))
+                self.jog_buttons[row] = grp
+        with g.add_folder("Typed target (shows the TCP until you edit it)", expand_by_default=False):
+            self.tx = g.add_number("x (mm)", 550.0, step=0.5)
+            self.ty = g.add_number("y (mm)", 0.0, step=0.5)
+            self.tz = g.add_number("z (mm)", 120.0, step=0.5)
+            self.tyaw = g.add_number("yaw (deg)", 0.0, step=0.5)
             self.go = g.add_button("Go")
         self.take = g.add_button("Take control")
         self.info = g.add_markdown("")
-        self._last_speed = None
+        self._anchor = GizmoAnchor()
+        self._typed_dirty = False
 
         @self.stop.on_click
         def _(ev):
@@ -36,8 +72,12 @@ class TeleopPanel(Panel):
 
         @self.go.on_click
         def _(ev):
+            self._typed_dirty = False
             self.send_target(ev, [self.tx.value / 1000, self.ty.value / 1000, self.tz.value / 1000,
-                                  math.radians(self.tyaw.value)])
+                                  math.radians(self.tyaw.value)], source="typed")
+
+        for f in (self.tx, self.ty, self.tz, self.tyaw):
+            f.on_update(self._typed_edit)
 
         @self.take.on_click
         def _(ev):
@@ -49,16 +89,44 @@ class TeleopPanel(Panel):
                 return
             self.ctx.run(ev, "teleop_settings", speed=float(self.speed.value) / 1000)
 
-    def send_target(self, event, pose) -> None:
-        self.ctx.run(event, "teleop_target", pose=pose, speed=float(self.speed.value) / 1000)
+    def _typed_edit(self, ev) -> None:
+        if getattr(ev, "client_id", None) is not None:      # a person typed: stop following the TCP
+            self._typed_dirty = True
+
+    def jog(self, event, label: str) -> None:
+        """One step of the chosen size (mm, or degrees for yaw) from the measured TCP."""
+        step = float(self.step.value)
+        axis, sign = label[:-1], (1.0 if label.endswith("+") else -1.0)
+        p = list(self.ctx.app.snapshot()["tcp_pose"])
+        if axis == "yaw":
+            p[3] += sign * math.radians(step)
+        else:
+            p["xyz".index(axis)] += sign * step / 1000.0
+        self.send_target(event, p, source="jog")
+
+    def send_target(self, event, pose, source: str = "panel") -> None:
+        """A teleop target from this client. A gizmo event (it carries a drag `phase`) is
+        re-anchored on the TCP measured when the drag started (see GizmoAnchor)."""
+        phase = getattr(event, "phase", None)
+        if phase is not None:
+            pose = self._anchor.target(phase, pose, self.ctx.app.snapshot()["tcp_pose"])
+            source = "gizmo"
+        self.ctx.run(event, "teleop_target", pose=pose, speed=float(self.speed.value) / 1000, source=source)
 
     def refresh(self, snap: dict) -> None:
         v = int(round(snap["speed"] * 1000 / 5.0) * 5)       # the API may have changed it
         if v != int(self.speed.value) and 5 <= v <= 150:
             self.speed.value = v
+        p = snap["tcp_pose"]
+        if not self._typed_dirty and snap["mode"] != "teleop":
+            for f, val in ((self.tx, p[0] * 1000), (self.ty, p[1] * 1000), (self.tz, p[2] * 1000),
+                           (self.tyaw, math.degrees(p[3]))):
+                val = round(val, 1)
+                if abs(f.value - val) > 0.05:
+                    f.value = val
         lim = snap["limits"]
         t = snap["target"]
-        md = (f"TCP {pose_md(snap['tcp_pose'])}  \n"
+        md = (f"TCP {pose_md(p)}  \n"
               f"target {pose_md(t) if t else '— (holding)'}  \n"
               f"speed {snap['speed'] * 1000:.0f} mm/s · driver: **{snap['driver'] or 'none'}**  \n"
               f"limits x {lim['x'][0]*1000:.0f}…{lim['x'][1]*1000:.0f}, y {lim['y'][0]*1000:.0f}…{lim['y'][1]*1000:.0f}, "
