@@ -313,8 +313,11 @@ def test_foxglove_frames_chain_to_the_simulated_cameras(tmp_path):
 
     import mujoco
 
-    wc = Workcell(resolve_object("type-c"))
+    from sim.scene import WorkcellConfig
+
+    wc = Workcell(resolve_object("type-c"), WorkcellConfig(cam_jitter_mm=3.0, cam_jitter_deg=3.0))
     wc.set_socket_pose(np.array([0.52, 0.04, wc.spec.socket.outer_mm[2] / 1000.0, 0.3]))
+    jitter = wc.jitter_cameras(np.random.default_rng(5))  # a scene's camera mount jitter, recorded
     mujoco.mj_forward(wc.model, wc.data)
     tcp = wc.tcp_pose()
     cams = {}
@@ -327,7 +330,7 @@ def test_foxglove_frames_chain_to_the_simulated_cameras(tmp_path):
     fovy = float(wc.model.cam_fovy[wc.model.camera(CAMERA_NAMES[0]).id])
     meta = make_meta(object_name=wc.spec.name, object_toml=wc.spec_file.source, symmetry=wc.spec.symmetry,
                      T_world_socket=[float(v) for v in wc.socket_pose], image_size=(48, 64),
-                     config={"workcell": wc.cfg.to_dict()})
+                     config={"workcell": wc.cfg.to_dict(), "camera_jitter": jitter})
     poses = [tcp, tcp + np.array([0.01, -0.02, 0.03, 0.4])]
     path = tmp_path / "fx.mcap"
     with EpisodeWriter(path, meta) as w:
@@ -357,6 +360,11 @@ def test_foxglove_frames_chain_to_the_simulated_cameras(tmp_path):
                 print(f"{name}: {np.abs(T[:3, 3] - want[:3, 3]).max() * 1e3:.3f} mm, {ang:.3f} deg from MuJoCo")
                 assert np.abs(T[:3, 3] - want[:3, 3]).max() < 1e-4, (name, T[:3, 3], want[:3, 3])
                 assert ang < 0.05, (name, ang)
+    from data.episode.frames import camera_mounts
+    nominal = camera_mounts(make_meta(object_name=meta.object_name, object_toml=meta.object_toml))
+    T0 = _chain(_tree(dec[TOPIC_TF][1][2]), "tcp")
+    for name, want in cams.items():  # without the recorded jitter the mount would be mm off
+        assert np.abs((T0 @ nominal[name])[:3, 3] - want[:3, 3]).max() > 5e-4
     for cam, topic in enumerate(TOPIC_CALIBRATIONS):
         ((lt, schema, cal),) = dec[topic]
         assert schema == "foxglove.CameraCalibration" and lt == SIM_EPOCH_NS

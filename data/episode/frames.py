@@ -105,9 +105,22 @@ def camera_fovy_deg(meta: EpisodeMeta) -> float:
     return float(WorkcellConfig.cam_fovy_deg)
 
 
+def _axis_angle(axis, angle: float) -> np.ndarray:
+    """(3, 3) rotation by ``angle`` rad about ``axis`` (Rodrigues)."""
+    k = np.asarray(axis, dtype=np.float64)
+    k = k / max(np.linalg.norm(k), 1e-12)
+    K = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    return np.eye(3) + math.sin(angle) * K + (1 - math.cos(angle)) * K @ K
+
+
 def camera_mounts(meta: EpisodeMeta) -> dict[str, np.ndarray]:
     """{camera name: (4, 4) T_tcp_camera (optical frame)} for both wrist cameras; {} when the
-    object's plug length (hence the tcp position in the hand) is unknown."""
+    object's plug length (hence the tcp position in the hand) is unknown.
+
+    A scene's camera mount jitter is applied when the episode records it, as
+    ``meta.config["camera_jitter"]`` (or ``meta.config["scene"]["camera_jitter"]``) in the form
+    `sim.workcell.Workcell.jitter_cameras` returns ({sim camera name: {dpos_mm, rot_deg, axis}});
+    otherwise the mount is the nominal one."""
     from sim.scene import CAMERA_NAMES, camera_xml
 
     tcp_z = _tcp_z_m(meta)
@@ -118,6 +131,8 @@ def camera_mounts(meta: EpisodeMeta) -> dict[str, np.ndarray]:
     T_hand_tcp[2, 3] = tcp_z
     T_tcp_hand = np.linalg.inv(T_hand_tcp)
     out = {}
+    cfg = meta.config if isinstance(meta.config, dict) else {}
+    jitter = cfg.get("camera_jitter") or (cfg.get("scene") or {}).get("camera_jitter") or {}
     root = ET.fromstring(f"<r>{camera_xml(tcp_z, camera_fovy_deg(meta))}</r>")
     by_sim_name = {}
     for el in root.iter("camera"):
@@ -126,8 +141,13 @@ def camera_mounts(meta: EpisodeMeta) -> dict[str, np.ndarray]:
         x = ax[:3] / np.linalg.norm(ax[:3])
         y = ax[3:] - x * float(x @ ax[3:])
         y /= np.linalg.norm(y)
+        R = np.column_stack([x, y, np.cross(x, y)])
+        j = jitter.get(el.get("name"))
+        if isinstance(j, dict):  # the scene's mount jitter (sim.workcell.Workcell.jitter_cameras)
+            pos = pos + np.asarray(j.get("dpos_mm", [0, 0, 0]), dtype=np.float64) / 1000.0
+            R = _axis_angle(j.get("axis", [0, 0, 1]), math.radians(float(j.get("rot_deg", 0.0)))) @ R
         T_hand_cam = np.eye(4)
-        T_hand_cam[:3, :3] = np.column_stack([x, y, np.cross(x, y)]) @ _R_MJCAM_OPTICAL
+        T_hand_cam[:3, :3] = R @ _R_MJCAM_OPTICAL
         T_hand_cam[:3, 3] = pos
         by_sim_name[el.get("name")] = T_tcp_hand @ T_hand_cam
     # cam 0 / cam 1 of the episode are the simulator's CAMERA_NAMES in order
