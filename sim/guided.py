@@ -141,3 +141,21 @@ def guided_insertion(wc: Workcell, rng: np.random.Generator,
                         start_error=[round(float(x), 6) for x in err],
                         divergences=len(wc.divergences) - divs0,
                         p_registered=p_registered)
+
+
+def check_object(spec, seed: int = 0, cfg=None) -> dict:
+    """`studio sim check`: a freshly randomised scene (seed), then the scripted guided
+    insertion. Returns the command's JSON fields (mm, s; socket_pose m / rad, world)."""
+    from sim.scene import WorkcellConfig
+
+    wc = Workcell(spec, cfg or WorkcellConfig(), seed=seed)
+    try:
+        rng = np.random.default_rng(seed)
+        scene = wc.randomize(rng)
+        res = guided_insertion(wc, rng)
+        return {"object": spec.name, "inserted": bool(res.inserted), "depth_mm": res.depth_mm,
+                "steps": res.steps, "sim_time_s": res.sim_time_s, "axis_error_mm": res.axis_error_mm,
+                "clearance_mm": wc.spec.socket.clearance_mm, "seed": seed,
+                "divergences": res.divergences, "socket_pose": scene["socket_pose"]}
+    finally:
+        wc.close()

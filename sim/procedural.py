@@ -23,7 +23,7 @@ import colorsys
 import json
 import math
 import time
-from dataclasses import asdict, dataclass, fields
+from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any, Callable
 
@@ -738,21 +738,10 @@ def draw_object(seed: int, index: int, attempt: int = 0, families: list[str] | N
 
 
 def guided_check(spec, seed: int = 0) -> dict:
-    """`studio sim check --object FILE --seed SEED`: a freshly randomised scene, then the
-    scripted guided insertion (sim.guided). Returns its JSON fields."""
-    from sim.guided import guided_insertion
-    from sim.scene import WorkcellConfig
-    from sim.workcell import Workcell
+    """`studio sim check --object FILE --seed SEED` (sim.guided.check_object)."""
+    from sim.guided import check_object
 
-    wc = Workcell(spec, WorkcellConfig(), seed=seed)
-    try:
-        rng = np.random.default_rng(seed)
-        wc.randomize(rng)
-        res = guided_insertion(wc, rng)
-        return {"inserted": bool(res.inserted), "depth_mm": res.depth_mm, "axis_error_mm": res.axis_error_mm,
-                "divergences": res.divergences, "seed": seed}
-    finally:
-        wc.close()
+    return check_object(spec, seed)
 
 
 def generate(n: int, seed: int, out_dir: str | Path, families: list[str] | None = None,

@@ -18,28 +18,20 @@ def _workcell(a, spec):
 
 
 def cmd_sim_check(a) -> int:
-    import numpy as np
-
-    from sim.guided import guided_insertion
+    from sim.guided import check_object
+    from sim.scene import WorkcellConfig
 
     if a.clearance_mm is not None:
         number(a.clearance_mm, "--clearance-mm", 0.01, 5.0)
     spec = resolve(a.object)
-    wc = _workcell(a, spec)
-    rng = np.random.default_rng(a.seed)
-    scene = wc.randomize(rng)
-    res = guided_insertion(wc, rng)
-    out = {"object": spec.name, "inserted": res.inserted, "depth_mm": res.depth_mm,
-           "steps": res.steps, "sim_time_s": res.sim_time_s, "axis_error_mm": res.axis_error_mm,
-           "clearance_mm": wc.spec.socket.clearance_mm, "seed": a.seed,
-           "divergences": res.divergences, "socket_pose": scene["socket_pose"]}
+    out = check_object(spec, a.seed, WorkcellConfig(clearance_mm=a.clearance_mm))
     if a.json:
         print(json.dumps(out))
     else:
-        print(f"{spec.name}: {'inserted' if res.inserted else 'NOT inserted'} "
-              f"depth {res.depth_mm:.2f} mm, axis error {res.axis_error_mm:.3f} mm, "
-              f"{res.steps} steps, {res.sim_time_s:.2f} s simulated")
-    return 0 if res.inserted else 1
+        print(f"{spec.name}: {'inserted' if out['inserted'] else 'NOT inserted'} "
+              f"depth {out['depth_mm']:.2f} mm, axis error {out['axis_error_mm']:.3f} mm, "
+              f"{out['steps']} steps, {out['sim_time_s']:.2f} s simulated")
+    return 0 if out["inserted"] else 1
 
 
 def cmd_sim_table(a) -> int:
