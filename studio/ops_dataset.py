@@ -31,6 +31,7 @@ def _row_dict(r) -> dict:
     return {"id": r.episode_id, "file": r.relpath, "object": r.object, "kind": r.kind, "split": r.split,
             "samples": r.samples, "duration_s": round(r.duration, 3), "hz": r.hz, "tags": r.tags,
             "deleted": r.deleted, "created": r.created, "relabelled": r.goal_override is not None,
+            "outcome": getattr(r, "outcome", None),
             "p_goal": [float(x) for x in r.p_goal]}
 
 
@@ -229,6 +230,28 @@ def ds_relabel_undo(app, dataset: str) -> dict:
     return {"restored": [e for e, _ in batch]}
 
 
+def ds_outcome(app, dataset: str, outcome: str | None, episode: str | None = None, file: str | None = None) -> dict:
+    """Label one episode's attempt "success" / "failure" (None: unlabelled) in the index,
+    addressed by id or by its file name (the Record panel knows the file it just wrote)."""
+    from data.episode.format import check_outcome
+
+    try:
+        outcome = check_outcome(outcome)
+    except ValueError as e:
+        raise BadRequest(str(e)) from None
+    with _index(app, dataset) as idx:
+        if episode is None:
+            if not isinstance(file, str):
+                raise BadRequest("give the episode id or its file name")
+            rows = [r for r in idx.episodes() if r.relpath == file or r.relpath.endswith("/" + file)]
+            if not rows:
+                raise NotFound(f"no live episode file {file!r} in dataset {dataset!r}")
+            episode = rows[0].episode_id
+        _known(idx, episode)
+        idx.set_outcome([episode], outcome, note="studio page")
+        return _row_dict(idx.get(episode))
+
+
 OPS = {"ds_list": ds_list, "ds_episodes": ds_episodes, "ds_frame": ds_frame, "ds_jpeg": ds_jpeg,
        "ds_tag": ds_tag, "ds_delete": ds_delete, "ds_undo": ds_undo, "ds_relabel": ds_relabel,
-       "ds_relabel_undo": ds_relabel_undo}
+       "ds_relabel_undo": ds_relabel_undo, "ds_outcome": ds_outcome}

@@ -60,7 +60,8 @@ def tab(page, name: str) -> None:
 def test_page_connects(page):
     page.get_by_text("EasyInsert Studio").first.wait_for(timeout=40_000)
     page.get_by_role("tab", name="Goal", exact=True).wait_for(timeout=20_000)
-    assert page.title() or True
+    for name in ("Scene", "Teleop", "Goal", "Record", "Sweep", "Fine-tune", "Run", "Dataset"):
+        assert page.get_by_role("tab", name=name, exact=True).count() == 1, name
     assert page.evaluate("() => document.querySelectorAll('canvas').length") >= 1
 
 

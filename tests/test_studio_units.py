@@ -188,3 +188,20 @@ def test_gizmo_drag_is_anchored_on_the_tcp_at_grab():
     assert t == pytest.approx([0.565, -0.06, 0.16, 0.3])
     t = a.target("end", [0.505, 0.02, 0.21, 0.1], tcp)
     assert t == pytest.approx([0.565, -0.06, 0.17, 0.3]) and a.grab is None
+
+
+def test_teleop_recording_labelled_success_by_its_file(app):
+    """A recording is one episode; the Record panel labels it through its file name."""
+    app.call("take_control", "api")
+    app.call("goal", "api", mode="auto")
+    app.call("rec_start", "api", dataset="labelled")
+    time.sleep(0.8)
+    r = app.call("rec_stop", "api")
+    assert len(r["files"]) == 1
+    row = app.call("ds_outcome", "web-1", dataset="labelled", file=r["files"][0], outcome="success")
+    assert row["outcome"] == "success"
+    assert app.call("ds_episodes", "api", dataset="labelled")[0]["outcome"] == "success"
+    with pytest.raises(BadRequest):
+        app.call("ds_outcome", "api", dataset="labelled", file=r["files"][0], outcome="maybe")
+    with pytest.raises(NotFound):
+        app.call("ds_outcome", "api", dataset="labelled", file="nope.mcap", outcome="failure")

@@ -113,7 +113,8 @@ class DatasetPanel(Panel):
     @staticmethod
     def _label(e: dict) -> str:
         tags = ",".join(t for t in e["tags"] if t) or "-"
-        return f"{e['kind']} · {e['samples']} · {tags}{' · relabelled' if e['relabelled'] else ''} · {e['id'][:8]}"
+        out = f" · {e['outcome']}" if e.get("outcome") else ""
+        return f"{e['kind']} · {e['samples']} · {tags}{out}{' · relabelled' if e['relabelled'] else ''} · {e['id'][:8]}"
 
     def reload(self, ev=None, keep_ds: bool = False) -> None:
         def got_list(lst):

@@ -1,5 +1,6 @@
 """Record panel: start / stop a wiggle episode while dragging the gripper; a sample counter
-and the measured capture rate (15 Hz of simulated time is the target)."""
+and the measured capture rate (15 Hz of simulated time is the target); after Stop, label
+the attempt success / failure (the index's outcome label, exported to LeRobot)."""
 from __future__ import annotations
 
 import numpy as np
@@ -18,7 +19,18 @@ class RecordPanel(Panel):
         self.near = g.add_button("Move above the goal")
         self.start = g.add_button("Start recording", color="red")
         self.stop = g.add_button("Stop recording")
+        self.outcome = g.add_button_group("Label the last recording", ("success", "failure"))
         self.info = g.add_markdown("not recording")
+
+        @self.outcome.on_click
+        def _(ev):
+            r = self.ctx.app.snapshot()["recording"]
+            if r.get("active") or not r.get("files"):
+                self.ctx.notify(ev, "Nothing to label", "stop a recording first, then label its attempt", error=True)
+                return
+            v = ev.target.value
+            self.ctx.run(ev, "ds_outcome", dataset=r["dataset"], file=r["files"][-1], outcome=v,
+                         ok_title=f"last recording labelled {v}")
 
         @self.start.on_click
         def _(ev):
