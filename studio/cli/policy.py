@@ -84,12 +84,54 @@ def cmd_collect_rollouts(a) -> int:
 
 
 # -------------------------------------------------------------------------- train
+def _launch_torchrun(a) -> int:
+    """`studio train --nproc N ...` = `torchrun --standalone --nproc_per_node N -m studio.cli train ...`
+    (one machine, rendezvous on loopback); the batch is checked before anything starts."""
+    import os
+    import subprocess
+
+    from policy.train import check_world
+
+    if a.nproc < 1:
+        die(f"--nproc must be >= 1, got {a.nproc}")
+    try:
+        check_world(a.batch, a.nproc)
+    except ValueError as e:
+        die(str(e))
+    argv = sys.argv[1:]
+    rest, skip = [], False
+    for x in argv:                       # drop --nproc N / --nproc=N
+        if skip:
+            skip = False
+            continue
+        if x == "--nproc":
+            skip = True
+            continue
+        if x.startswith("--nproc="):
+            continue
+        rest.append(x)
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", f"--nproc_per_node={a.nproc}",
+           "-m", "studio.cli", *rest]
+    print("studio: " + " ".join(cmd[2:]), file=sys.stderr, flush=True)
+    return subprocess.call(cmd, env=dict(os.environ, OMP_NUM_THREADS=os.environ.get("OMP_NUM_THREADS", "1")))
+
+
 def cmd_train(a) -> int:
+    import os
+
     from data.dataset import training_dataset
     from policy.augment import AugmentConfig
     from policy.model import PolicyConfig
-    from policy.train import TrainConfig, train
+    from policy.train import TrainConfig, check_world, train, world
 
+    if a.nproc is not None and "LOCAL_RANK" not in os.environ:
+        return _launch_torchrun(a)
+    try:                                  # under torchrun: before the data is even read
+        check_world(a.batch, world()[1])
+    except ValueError as e:
+        die(str(e))
+    if a.device.startswith("cuda"):
+        cli_device(a.device)
     kinds = a.kinds.split(",") if a.kinds else None
     try:
         ds, base = training_dataset(a.data, kinds, a.fraction, a.seed)
@@ -104,12 +146,13 @@ def cmd_train(a) -> int:
     tcfg = TrainConfig(steps=a.steps, batch=a.batch, lr=a.lr, device=a.device, seed=a.seed,
                        ckpt_every=a.ckpt_every, val_every=a.val_every, ship_fp16=a.ship_fp16,
                        max_wall_s=a.max_wall_s, renormalize=False, threads=a.threads,
-                       yaw_weight=a.yaw_weight, mask_round_yaw=not a.keep_round_yaw)
+                       yaw_weight=a.yaw_weight, mask_round_yaw=not a.keep_round_yaw, precision=a.precision)
     try:
         summary = train(tcfg, pcfg, ds, a.out, init_ckpt=a.init)
     except (ValueError, RuntimeError) as e:
         die(str(e))
-    print(json.dumps({k: v for k, v in summary.items() if k != "val_history"}, default=str))
+    if summary.get("rank", 0) == 0:
+        print(json.dumps({k: v for k, v in summary.items() if k != "val_history"}, default=str))
     return 0
 
 
@@ -126,6 +169,10 @@ def cmd_eval(a) -> int:
     from policy.rollout import PolicyPredictor
 
     workers_check(a)
+    if a.rrd and uses_ray(a.workers, a.ray_address):
+        die("--rrd records in this process: use it with --workers 1 and no --ray-address")
+    if a.rrd and Path(a.rrd).is_dir():
+        die(f"--rrd {a.rrd} is a directory; give a file name ending in .rrd")
     specs = expand(a.objects)
     if a.clearance_mm is not None:
         number(a.clearance_mm, "--clearance-mm", 0.01, 5.0)
@@ -156,6 +203,18 @@ def cmd_eval(a) -> int:
             pspec = PredictorSpec(str(ckpt), a.samples, a.ddim_steps, device) if ckpt else None
             rows, trials = evaluate_workers(specs, pspec, cfg, workers=a.workers, address=a.ray_address,
                                             on_trial=on_trial)
+        elif a.rrd:
+            from policy.eval_recording import TrialRecorder
+
+            rec = TrialRecorder(a.rrd)
+            try:
+                rows, trials = evaluate(specs, rec.wrap(predictor), cfg, workcell=rec.workcell(cfg, predictor),
+                                        on_tick=rec.on_tick,
+                                        on_trial=lambda n, t, s: (rec.on_trial(n, t, s), on_trial(n, t, s)))
+            except BaseException:
+                rec.abort()
+                raise
+            print(f"studio: rerun recording {rec.close()}", file=sys.stderr)
         else:
             rows, trials = evaluate(specs, predictor, cfg, on_trial=on_trial)
     except WorkerError as e:
@@ -282,6 +341,12 @@ def register(sub, groups) -> None:
     config_arg(s, TrainConfig, "val_every")
     config_arg(s, TrainConfig, "max_wall_s", "stop (and save) after this long; 0 = no limit")
     config_arg(s, TrainConfig, "ship_fp16", "ship fp16 weights", flag="--fp16")
+    config_arg(s, TrainConfig, "precision", "encoder arithmetic: auto = bf16 autocast on CUDA, fp32 on CPU; "
+               "bf16 = autocast + channels_last anywhere (CPUs with AMX-BF16 / AVX512-BF16)",
+               choices=["auto", "fp32", "bf16"])
+    s.add_argument("--nproc", type=int, default=None,
+                   help="data-parallel processes on this machine (launches torchrun; the batch is split "
+                        "across them). Or run `torchrun --nproc_per_node N -m studio.cli train ...` yourself")
     config_arg(s, TrainConfig, "threads",
                "torch CPU threads (0 = all cores; 1 when other work shares the cores: "
                "oversubscribed OpenMP threads stall each other)")
@@ -305,4 +370,6 @@ def register(sub, groups) -> None:
     s.add_argument("--device", default="cpu", choices=devices, help="torch device of the policy (default: cpu)")
     worker_flags(s)
     s.add_argument("--json", default=None)
+    s.add_argument("--rrd", default=None, help="also record every trial (views, transforms, Δp, phase, "
+                                               "samples) into this rerun .rrd file")
     s.set_defaults(fn=cmd_eval)
