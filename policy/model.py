@@ -270,7 +270,8 @@ class DeltaPolicy(nn.Module):
         through the encoder as one batch of 2B images (same weights, one kernel launch)."""
         B = x.shape[0]
         xi = x.flatten(0, 1)
-        if xi.is_cuda:
+        if xi.is_cuda or self.encoder.conv1.weight.is_contiguous(memory_format=torch.channels_last):
+            # a model in channels_last (CUDA, bf16 on CPU) gets NHWC input: no layout flips per layer
             xi = xi.contiguous(memory_format=torch.channels_last)
         f = self.encoder(xi).float().view(B, -1)  # (B, 2·F): [view0 | view1]
         with torch.autocast(device_type=f.device.type, enabled=False):

@@ -75,6 +75,9 @@ class TrainConfig:
     threads: torch intra-op threads on CPU (0 = all cores this process may use).
     ckpt_every / log_every: steps between checkpoints / progress reports.
     amp: bf16 autocast for the encoder on CUDA (ignored on CPU).
+    precision: "auto" (bf16 autocast on CUDA when ``amp``, fp32 on CPU), "fp32", or "bf16"
+        (autocast of the encoder on any device; on CPU also channels_last, for CPUs with
+        AMX-BF16 / AVX512-BF16: see ``cpu_has_bf16``). The Δp head stays fp32 always.
     ship_fp16: store the shipped checkpoint's weights as fp16.
     resume: continue from ``<out>.train/state.json`` when it exists.
     renormalize: when fine-tuning, recompute the Δp normalisation from the new data.
@@ -110,6 +113,7 @@ class TrainConfig:
     ckpt_every: int = 250
     log_every: int = 10
     amp: bool = True
+    precision: str = "auto"
     ship_fp16: bool = False
     resume: bool = True
     renormalize: bool = False
@@ -150,6 +154,43 @@ def cpu_count() -> int:
         return os.cpu_count() or 1
 
 
+def cpu_has_bf16() -> bool:
+    """Whether this CPU has bf16 matrix instructions (AMX-BF16 or AVX512-BF16; Linux flags)."""
+    try:
+        with open("/proc/cpuinfo") as f:
+            flags = f.read()
+    except OSError:
+        return False
+    return " amx_bf16" in flags or " avx512_bf16" in flags
+
+
+PRECISIONS = ("auto", "fp32", "bf16")
+
+
+def use_bf16(tcfg: TrainConfig, dev: torch.device) -> bool:
+    """Whether the encoder runs under bf16 autocast (see TrainConfig.precision)."""
+    if tcfg.precision not in PRECISIONS:
+        raise ValueError(f"precision must be one of {PRECISIONS}, got {tcfg.precision!r}")
+    if tcfg.precision == "auto":
+        return bool(tcfg.amp and dev.type == "cuda")
+    return tcfg.precision == "bf16"
+
+
+def world() -> tuple[int, int, int]:
+    """(rank, world size, local rank) from torchrun's environment; (0, 1, 0) without it."""
+    return (int(os.environ.get("RANK", "0")), int(os.environ.get("WORLD_SIZE", "1")),
+            int(os.environ.get("LOCAL_RANK", "0")))
+
+
+def check_world(batch: int, world_size: int) -> None:
+    """The global batch is split evenly over the ranks: refuse a world size that does not divide it."""
+    if world_size < 1:
+        raise ValueError(f"world size must be >= 1, got {world_size}")
+    if batch % world_size:
+        raise ValueError(f"batch {batch} is not divisible by the world size {world_size} "
+                         f"(each rank takes batch / world items of every step); pick a batch that is")
+
+
 def lr_at(step: int, cfg: TrainConfig) -> float:
     """Learning rate for (0-based) ``step``: linear warm-up, then cosine to min_lr_frac·lr."""
     if cfg.warmup > 0 and step < cfg.warmup:
@@ -181,11 +222,14 @@ class StepBatchSampler(Sampler[list[int]]):
     per-epoch permutations of ``indices``; batch ``s`` depends only on (seed, s), which is
     what makes resume exact without saving sampler state."""
 
-    def __init__(self, indices: Sequence[int], batch: int, seed: int, start: int, stop: int):
+    def __init__(self, indices: Sequence[int], batch: int, seed: int, start: int, stop: int,
+                 rank: int = 0, world_size: int = 1):
         self.indices = np.asarray(indices, dtype=np.int64)
         if len(self.indices) == 0:
             raise ValueError("no training items")
+        check_world(batch, world_size)
         self.batch, self.seed, self.start, self.stop = int(batch), int(seed), int(start), int(stop)
+        self.rank, self.world_size = int(rank), int(world_size)
         self._cache: tuple[int, np.ndarray] | None = None
 
     def _perm(self, epoch: int) -> np.ndarray:
@@ -203,8 +247,10 @@ class StepBatchSampler(Sampler[list[int]]):
         return self.indices[out].tolist()
 
     def __iter__(self) -> Iterator[list[int]]:
+        # Under DDP each rank takes every world-th item of the global batch, so the ranks
+        # together see exactly the one-process run's batches (and resume stays exact).
         for s in range(self.start, self.stop):
-            yield self.batch_at(s)
+            yield self.batch_at(s)[self.rank::self.world_size]
 
     def __len__(self) -> int:
         return max(0, self.stop - self.start)
@@ -339,19 +385,37 @@ def train(train_cfg: TrainConfig, policy_cfg: PolicyConfig | None, dataset: Data
     ``cancelled``, ``resumed``, ``out_ckpt``.
     """
     tcfg = train_cfg
+    _, world_size, local_rank = world()
+    check_world(tcfg.batch, world_size)          # before anything is read or written
     dev = resolve_device(tcfg.device)
+    use_bf16(tcfg, dev)                          # validates precision
+    if dev.type == "cuda" and world_size > 1:
+        dev = torch.device("cuda", local_rank)
+        torch.cuda.set_device(dev)
     prev_threads = torch.get_num_threads()
-    threads = tcfg.threads or cpu_count()
+    # Ranks on one machine share its cores.
+    threads = tcfg.threads or max(1, cpu_count() // int(os.environ.get("LOCAL_WORLD_SIZE", str(world_size))))
     prev_denormal = None
     if dev.type == "cpu":
         torch.set_num_threads(threads)
         # Denormal floats (weights and grads decaying towards zero) make x86 float
         # arithmetic 10-100x slower: measured here as 0.3 s -> 5 s per step after ~700 steps.
         prev_denormal = torch.set_flush_denormal(True)
+    started_pg = False
+    if world_size > 1:
+        import torch.distributed as dist
+
+        if not dist.is_initialized():
+            dist.init_process_group("nccl" if dev.type == "cuda" else "gloo")
+            started_pg = True
     try:
         return _train(tcfg, policy_cfg, dataset, out_ckpt, init_ckpt, val_dataset, progress, cancel,
                       data_recipe, dev, threads)
     finally:
+        if started_pg:
+            import torch.distributed as dist
+
+            dist.destroy_process_group()
         torch.set_num_threads(prev_threads)
         if prev_denormal is not None:
             torch.set_flush_denormal(False)
@@ -369,9 +433,30 @@ def _dataset_camera(dataset) -> dict[str, Any] | None:
     return {"cam_fovy_deg": float(fovy), "cam_offsamples": int(offs)}
 
 
+class _LossOf(torch.nn.Module):
+    """The policy's training loss as a forward(), the call DDP synchronises gradients on."""
+
+    def __init__(self, model: DeltaPolicy):
+        super().__init__()
+        self.model = model
+
+    def forward(self, x, delta_p, generator, yaw_weight):
+        return self.model.loss(x, delta_p, generator, yaw_weight=yaw_weight)
+
+
+def _rank_seed(seed: int, rank: int, step: int) -> int:
+    """The generator seed of one rank's step under DDP (resume needs no per-rank state)."""
+    return int(np.random.SeedSequence([seed, 0xD0, rank, step]).generate_state(1)[0])
+
+
 def _train(tcfg, policy_cfg, dataset, out_ckpt, init_ckpt, val_dataset, progress, cancel,
            data_recipe, dev, threads) -> dict[str, Any]:
     t_start = time.perf_counter()
+    rank, world_size, _ = world()
+    lead = rank == 0                    # the one rank that validates, reports and writes
+    if world_size > 1:
+        import torch.distributed as dist
+        from torch.nn.parallel import DistributedDataParallel
     n_items = len(dataset)
     if val_dataset is None:
         train_idx, val_idx = split_indices(n_items, tcfg.val_fraction, tcfg.val_block, tcfg.seed)
@@ -418,7 +503,8 @@ def _train(tcfg, policy_cfg, dataset, out_ckpt, init_ckpt, val_dataset, progress
             model.set_normalization(compute_delta_stats(dataset_deltas(dataset, train_idx)))
 
     model.to(dev)
-    if dev.type == "cuda":
+    bf16 = use_bf16(tcfg, dev)
+    if dev.type == "cuda" or bf16:      # the bf16 CPU kernels (oneDNN AMX) want NHWC too
         model = model.to(memory_format=torch.channels_last)
     ema = copy.deepcopy(model).requires_grad_(False) if tcfg.ema else None
     opt = torch.optim.AdamW(_param_groups(model, tcfg.weight_decay), lr=tcfg.lr, betas=(0.9, 0.999))
@@ -449,6 +535,8 @@ def _train(tcfg, policy_cfg, dataset, out_ckpt, init_ckpt, val_dataset, progress
                 "n_train": int(len(train_idx)), "n_val": int(len(val_idx))}
 
     def save(cancelled: bool = False) -> None:
+        if not lead:
+            return
         s = summary(cancelled)
         meta = {"train_cfg": tcfg.to_dict(), "policy_cfg": pcfg.to_dict(), "norm_stats": model.norm_stats,
                 "n_items": n_items, "seeds": {"seed": tcfg.seed, "generator_seed": tcfg.seed + 1},
@@ -458,7 +546,7 @@ def _train(tcfg, policy_cfg, dataset, out_ckpt, init_ckpt, val_dataset, progress
         save_checkpoint(out_ckpt, shipped, fp16=tcfg.ship_fp16, train_summary=ship, data_recipe=recipe)
 
     def run_val(step: int) -> dict[str, Any] | None:
-        if len(val_idx) == 0:
+        if len(val_idx) == 0 or not lead:
             return None
         m = validate(shipped, val_ds, val_idx, batch=tcfg.batch, n_samples=tcfg.val_samples,
                      seed=tcfg.seed + step, num_workers=tcfg.num_workers)
@@ -466,22 +554,31 @@ def _train(tcfg, policy_cfg, dataset, out_ckpt, init_ckpt, val_dataset, progress
         state["val"] = m
         return m
 
-    sampler = StepBatchSampler(train_idx, tcfg.batch, tcfg.seed, start, total)
+    sampler = StepBatchSampler(train_idx, tcfg.batch, tcfg.seed, start, total, rank, world_size)
     loader = DataLoader(dataset, batch_sampler=sampler, num_workers=tcfg.num_workers, collate_fn=_collate,
                         pin_memory=dev.type == "cuda", persistent_workers=False,
                         generator=torch.Generator().manual_seed(tcfg.seed + start))  # keep the global RNG untouched
-    use_amp = bool(tcfg.amp and dev.type == "cuda")
-    bar = tqdm(total=total, initial=start, disable=not tcfg.show_progress, desc="train", unit="step",
+    use_amp = bf16
+    loss_fn = _LossOf(model)
+    if world_size > 1:
+        # Gradients averaged over the ranks in backward(); every rank then takes the same
+        # optimizer step, so weights and EMA stay identical without further traffic.
+        loss_fn = DistributedDataParallel(loss_fn, device_ids=[dev.index] if dev.type == "cuda" else None)
+    bar = tqdm(total=total, initial=start, disable=not (tcfg.show_progress and lead), desc="train", unit="step",
                dynamic_ncols=True)
     losses: list[float] = []
     cancelled = False
     model.train()
     try:
         for step, batch in zip(range(start, total), loader):
-            if cancel is not None and cancel.is_set():
-                cancelled = True
-                break
-            if tcfg.max_wall_s and time.perf_counter() - t_start > tcfg.max_wall_s:
+            stop = bool((cancel is not None and cancel.is_set())
+                        or (tcfg.max_wall_s and time.perf_counter() - t_start > tcfg.max_wall_s))
+            if world_size > 1:      # all ranks stop at the same step (else one waits forever)
+                flag = torch.tensor([float(stop)], device=dev)
+                dist.all_reduce(flag, op=dist.ReduceOp.MAX)
+                stop = bool(flag.item())
+                gen.manual_seed(_rank_seed(tcfg.seed, rank, step))
+            if stop:
                 cancelled = True
                 break
             for g in opt.param_groups:
@@ -490,8 +587,8 @@ def _train(tcfg, policy_cfg, dataset, out_ckpt, init_ckpt, val_dataset, progress
             x = augment(imgs, pcfg.augment, gen)
             x = model.preprocess(x)
             with torch.autocast(device_type=dev.type, dtype=torch.bfloat16, enabled=use_amp):
-                loss = model.loss(x, batch["delta_p"].to(dev, non_blocking=True), gen,
-                                  yaw_weight=_yaw_weights(batch, tcfg, dev))
+                loss = loss_fn(x, batch["delta_p"].to(dev, non_blocking=True), gen,
+                               _yaw_weights(batch, tcfg, dev))
             opt.zero_grad(set_to_none=True)
             loss.backward()
             if tcfg.grad_clip > 0:
@@ -499,7 +596,12 @@ def _train(tcfg, policy_cfg, dataset, out_ckpt, init_ckpt, val_dataset, progress
             opt.step()
             if ema is not None:
                 _ema_update(ema, model, min(tcfg.ema_decay, (1 + step) / (10 + step)))
-            losses.append(float(loss.detach()))
+            lv = loss.detach()
+            if world_size > 1:      # the logged loss is the mean over the global batch
+                lv = lv.clone()
+                dist.all_reduce(lv)
+                lv = lv / world_size
+            losses.append(float(lv))
             state["step"] = step + 1
             bar.update(1)
             done = state["step"]
@@ -514,7 +616,7 @@ def _train(tcfg, policy_cfg, dataset, out_ckpt, init_ckpt, val_dataset, progress
                     if state["val"]["mae_yaw_deg"] is not None:
                         post["val_yaw_deg"] = f"{state['val']['mae_yaw_deg']:.1f}"
                 bar.set_postfix(post)
-                if progress is not None:
+                if progress is not None and lead:
                     progress(done, total, state["last_loss"], val)
             if tcfg.ckpt_every and done % tcfg.ckpt_every == 0 and done != total:
                 save()
@@ -523,4 +625,6 @@ def _train(tcfg, policy_cfg, dataset, out_ckpt, init_ckpt, val_dataset, progress
     if losses:
         state["last_loss"] = float(np.mean(losses[-max(1, tcfg.log_every):]))
     save(cancelled)
-    return summary(cancelled)
+    if world_size > 1:
+        dist.barrier()              # the checkpoint is written before any rank returns
+    return {**summary(cancelled), "world_size": world_size, "rank": rank, "precision": "bf16" if bf16 else "fp32"}
