@@ -371,7 +371,23 @@ class StudioApp:
             self.stats["divergence_recoveries"] += 1
             wc.divergences.clear()
             self._home()
+        except OSError as e:           # the disk filled up under a recording: end it, keep the sim alive
+            if self.recorder is None:
+                raise
+            self._rec_failed(e)
         self.stats["ticks"] += 1
+
+    def _rec_failed(self, e: OSError) -> None:
+        """A recording that cannot write: stop it with the error in its state; the episode
+        file stays ``.partial`` (`studio dataset recover` / the next start repair it)."""
+        log.error("recording stopped: %s", e)
+        c, self.recorder = self.recorder, None
+        try:
+            c.close()
+        except OSError:
+            pass
+        self.rec = dict(self.rec, active=False, files=[Path(f).name for f in c.files], samples=c.samples,
+                        error=f"recording stopped, the episode could not be written: {e}")
 
     def _publish(self, force: bool = False) -> None:
         self.heartbeat = time.monotonic()      # the loop is alive (read by /api/health's watchdog)

@@ -114,16 +114,23 @@ def websocket_guard(policy: OriginPolicy, proxy_secret: str | None = None):
     any request that did not come through the token gate (which adds ``X-Studio-Proxy``
     with a per-process secret). Returns None to let the request through."""
 
+    def one(hdr, name: str) -> str | None:
+        values = hdr.get_all(name)      # a repeated Host / Origin is refused, not guessed at
+        if len(values) > 1:
+            raise ValueError(f"{name} repeated")
+        return values[0] if values else None
+
     def check(connection, request):
         hdr = request.headers
+        try:
+            given, host, origin = one(hdr, PROXY_HEADER), one(hdr, "Host"), one(hdr, "Origin")
+        except ValueError as e:
+            return connection.respond(http.HTTPStatus.FORBIDDEN, f"{e}\n")
         if proxy_secret is not None:
-            given = hdr.get(PROXY_HEADER) or ""
-            if not hmac.compare_digest(given.encode(), proxy_secret.encode()):
+            if not hmac.compare_digest((given or "").encode(), proxy_secret.encode()):
                 return connection.respond(http.HTTPStatus.FORBIDDEN, "only through the token gate\n")
-        host = hdr.get("Host")
         if not policy.host_ok(host):
             return connection.respond(http.HTTPStatus.FORBIDDEN, "Host is not this studio's address\n")
-        origin = hdr.get("Origin")
         if origin is not None and not policy.origin_ok(origin, host):
             return connection.respond(http.HTTPStatus.FORBIDDEN, "cross-origin connection refused\n")
         return None
