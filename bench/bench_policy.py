@@ -169,6 +169,8 @@ def main():
     ap.add_argument("--threads", type=int, default=0)
     ap.add_argument("--quick", action="store_true")
     args = ap.parse_args()
+    if args.device.startswith("cuda") and not torch.cuda.is_available():
+        sys.exit(f"bench_policy: --device {args.device}: torch {torch.__version__} sees no CUDA device")
     devs = []
     if args.device in ("auto", "cpu"):
         devs.append(torch.device("cpu"))

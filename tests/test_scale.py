@@ -83,7 +83,9 @@ def _dataset_summary(root: Path) -> dict:
 
     dones = {str(p.relative_to(root)): json.loads(p.read_text()) for p in sorted(root.glob("*/scene*/DONE.json"))}
     ds = DeltaPoseDataset([root])
-    return {"dones": dones, "n": len(ds), "delta_p": np.round(np.asarray(ds.all_delta_p()), 9).tolist()}
+    # the index lists episodes in the order they were written; compare the labels as a set
+    return {"dones": dones, "n": len(ds),
+            "delta_p": sorted(map(tuple, np.round(np.asarray(ds.all_delta_p()), 9).tolist()))}
 
 
 RECIPE = ["--objects", "rectangle,round-1", "--scenes", "2", "--sweep", "30", "--wiggle", "10", "--seed", "4"]

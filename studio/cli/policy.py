@@ -239,6 +239,7 @@ def cmd_finetune(a) -> int:
     from policy.finetune import FinetuneConfig, finetune
 
     spec = resolve(a.object)
+    cli_device(a.device)        # --device cuda without a GPU: say so before collecting anything
     init = Path(a.init) if a.init else _default_checkpoint()
     if not init.exists():
         die(f"init checkpoint {init} not found")
