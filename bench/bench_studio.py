@@ -90,7 +90,7 @@ async def _measure(url: str, version: str, seconds: float) -> dict:
 
 def _move_in_circles(api: str, g: list, stop: threading.Event) -> None:
     """Teleop targets at 10 Hz on a 3 cm circle, 6 cm above the goal (period 4 s)."""
-    with httpx.Client(base_url=api, timeout=10) as c:
+    with httpx.Client(base_url=api, timeout=10, headers={"X-Studio-Client": "bench"}) as c:
         t0 = time.perf_counter()
         while not stop.is_set():
             a = 2 * math.pi * (time.perf_counter() - t0) / 4.0
@@ -126,7 +126,7 @@ def main() -> int:
     s = StudioServer(tmp, extra=["--object", a.object]).wait()
     ws_url = f"ws://127.0.0.1:{s.port}"
     try:
-        with httpx.Client(base_url=s.api, timeout=60) as c:
+        with httpx.Client(base_url=s.api, timeout=60, headers={"X-Studio-Client": "bench"}) as c:
             goal = c.post("/api/goal", json={"mode": "auto"}).json()
             # Keep the arm moving in both windows, as an operator would: viser sends only
             # what changed, so a still scene would look like a slow stream.

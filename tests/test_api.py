@@ -326,6 +326,7 @@ def test_fuzz_openapi_no_5xx(server, api):
     for j in api.get("/api/jobs").json():
         if j["state"] in ("queued", "running"):
             api.post(f"/api/jobs/{j['id']}/cancel")
+    print(f"schemathesis: {calls[0]} requests over {n_ops} operations, {len(failures)} 5xx")
     assert n_ops >= 22 and calls[0] >= 8 * n_ops
     assert not failures, "\n".join(failures[:10])
     assert not undocumented, sorted(undocumented)

@@ -26,7 +26,7 @@ def server(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def api(server):
-    with httpx.Client(base_url=server.api, timeout=60.0) as c:
+    with httpx.Client(base_url=server.api, timeout=60.0, headers={"X-Studio-Client": "tests"}) as c:
         yield c
 
 

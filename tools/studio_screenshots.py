@@ -32,7 +32,7 @@ def main() -> int:
     tmp = Path(tempfile.mkdtemp(prefix="studio-shots-"))
     ckpt = Path(a.checkpoint) if a.checkpoint else tiny_checkpoint(tmp / "tiny.safetensors")
     s = StudioServer(tmp, checkpoint=ckpt).wait()
-    c = httpx.Client(base_url=s.api, timeout=120)
+    c = httpx.Client(base_url=s.api, timeout=120, headers={"X-Studio-Client": "screenshots"})
     from playwright.sync_api import sync_playwright
 
     try:
