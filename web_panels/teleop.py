@@ -118,12 +118,18 @@ class TeleopPanel(Panel):
         if v != int(self.speed.value) and 5 <= v <= 150:
             self.speed.value = v
         p = snap["tcp_pose"]
-        if not self._typed_dirty and snap["mode"] != "teleop":
+        # The typed fields take the TCP once the arm has come to rest after a move (never while
+        # it moves, never over what the user typed): a push racing a person's typing would
+        # overwrite it.
+        prev, self._prev_tcp = getattr(self, "_prev_tcp", None), p
+        still = prev is not None and max(abs(a - b) for a, b in zip(p, prev)) < 1e-4
+        shown = getattr(self, "_shown_tcp", None)
+        moved = shown is None or max(abs(a - b) for a, b in zip(p, shown)) > 5e-4
+        if still and moved and not self._typed_dirty:
+            self._shown_tcp = p
             for f, val in ((self.tx, p[0] * 1000), (self.ty, p[1] * 1000), (self.tz, p[2] * 1000),
                            (self.tyaw, math.degrees(p[3]))):
-                val = round(val, 1)
-                if abs(f.value - val) > 0.05:
-                    f.value = val
+                f.value = round(val, 1)
         lim = snap["limits"]
         t = snap["target"]
         md = (f"TCP {pose_md(p)}  \n"
