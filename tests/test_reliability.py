@@ -88,14 +88,15 @@ def test_stop_signal_ends_the_job_child_and_the_job_is_interrupted(tmp_path, sig
     try:
         with _client(s) as c:
             jid = _start_sweep(c)
-            kids = _job_children(s.proc.pid)
-            assert kids, "no job child process"
+            assert _job_children(s.proc.pid), "no job child process"
+            kids = _children(s.proc.pid)        # with multiprocessing's resource tracker
             t0 = time.monotonic()
             s.proc.send_signal(sig)
             s.proc.wait(20)
             stop_s = time.monotonic() - t0
         time.sleep(0.5)
-        assert not [k for k in kids if _alive(k)], "the job's child outlived the server"
+        # not even a zombie: a clean stop reaps its children (PID 1 of a container may not)
+        assert not [k for k in kids if Path(f"/proc/{k}").exists()], "a child outlived the server"
         assert s.proc.returncode == 0, s.log()
         assert stop_s < 8.0, f"stopping took {stop_s:.1f} s"
         rec = json.loads((s.data_dir / "jobs" / jid / "job.json").read_text())

@@ -16,6 +16,8 @@ import secrets
 import signal
 import socket
 import sys
+import threading
+import time
 
 
 def is_loopback(host: str) -> bool:
@@ -41,7 +43,7 @@ class _Server:
     shutdown, which killed the process before the studio's cleanup ran: job children were
     orphaned). A second signal during the stop makes uvicorn drop open connections."""
 
-    def __new__(cls, config):
+    def __new__(cls, config, on_stop=None):
         import contextlib
 
         import uvicorn
@@ -52,6 +54,9 @@ class _Server:
             @contextlib.contextmanager
             def capture_signals(self):
                 def on_signal(sig, frame):
+                    if self.stop_signal is None and on_stop is not None:
+                        # jobs start ending now, while uvicorn closes its connections
+                        threading.Thread(target=on_stop, name="studio-stop-jobs", daemon=True).start()
                     self.stop_signal = self.stop_signal or sig
                     self.handle_exit(sig, frame)
 
@@ -81,6 +86,23 @@ def _recover(store) -> None:
             print(f"studio: recovered {r}", file=sys.stderr, flush=True)
     except (OSError, ValueError) as e:
         print(f"studio: recovering partial episodes failed: {e}", file=sys.stderr, flush=True)
+
+
+def _stop_resource_tracker() -> None:
+    """Stop and reap multiprocessing's resource tracker (a child of this process since the
+    first job): in a container whose PID 1 does not reap orphans, a child left unreaped at
+    exit stays a zombie. Runs after the jobs' queues are gone (their semaphores unregister
+    through the tracker)."""
+    import gc
+    from multiprocessing import resource_tracker
+
+    gc.collect()
+    stop = getattr(resource_tracker._resource_tracker, "_stop", None)
+    if stop is not None:
+        try:
+            stop()
+        except Exception:  # noqa: BLE001 - best effort at exit
+            pass
 
 
 def cmd_serve(a) -> int:
@@ -152,7 +174,7 @@ def cmd_serve(a) -> int:
 
     config = uvicorn.Config(api, host=a.host, port=a.api_port, log_level="warning", access_log=False,
                             timeout_graceful_shutdown=2)
-    server = _Server(config)
+    server = _Server(config, on_stop=app.jobs.shutdown)
     try:
         server.run()
     except KeyboardInterrupt:
@@ -162,13 +184,25 @@ def cmd_serve(a) -> int:
             signal.signal(s, _late_signal)
         why = signal.Signals(server.stop_signal).name if server.stop_signal else "the API server ended"
         print(f"studio: stopping ({why}): ending jobs, closing recordings", file=sys.stderr, flush=True)
+        t0 = time.monotonic()
+        app.jobs.shutdown()     # first: job children must not outlive the server
+        t_jobs = time.monotonic() - t0
         if proxy is not None:
             proxy.stop()
         if view is not None:
             view.stop()
         app.stop()
         _recover(store)         # a job child killed at the stop leaves its episode as .partial
-    return 0
+        _stop_resource_tracker()
+        print(f"studio: stopped ({t_jobs:.1f} s for the jobs, {time.monotonic() - t0:.1f} s in all)",
+              file=sys.stderr, flush=True)
+    # Everything is stopped, closed and reaped: skip the interpreter's teardown of torch,
+    # MuJoCo and EGL (4 s on a loaded machine, during which a supervisor sees a process
+    # that has not yet obeyed its SIGTERM).
+    logging.shutdown()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(0)
 
 
 def register(sub, groups) -> None:

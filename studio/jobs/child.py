@@ -28,7 +28,7 @@ import time
 import traceback
 
 KILL_AFTER_CANCEL_S = 20.0     # a cancelled task that has not ended by then is terminated
-SHUTDOWN_GRACE_S = 3.0         # the server is stopping: this long to close files, then SIGKILL
+SHUTDOWN_GRACE_S = 2.0         # the server is stopping: this long to close files, then SIGKILL
 CHILD_GRACE_S = 5.0            # parent gone (SIGTERM): this long to close files, then exit
 JOB_NICE = 15                  # the live sim (nice 0) wins the CPU whenever it wants it
 PR_SET_PDEATHSIG = 1
