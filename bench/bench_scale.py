@@ -34,7 +34,7 @@ def log(*a):
 def studio(*args) -> tuple[float, str]:
     """Run the CLI; (wall s, stdout). Raises with the stderr tail on failure."""
     t = time.perf_counter()
-    p = subprocess.run([sys.executable, "-m", "studio.cli", *map(str, args)], capture_output=True, text=True,
+    p = subprocess.run([sys.executable, "-m", "studio.cli", *map(str, args)], capture_output=True, text=True, check=False,
                        env=ENV, cwd=ROOT)
     wall = time.perf_counter() - t
     if p.returncode != 0:
@@ -103,25 +103,40 @@ def main():
     ap.add_argument("--train-steps", type=int, default=20)
     ap.add_argument("--train-batch", type=int, default=32)
     ap.add_argument("--train-width", type=int, default=32)
+    ap.add_argument("--sections", default="eval,collect,train", help="which of eval,collect,train to run")
     a = ap.parse_args()
+    sections = set(a.sections.split(","))
     t0 = time.time()
     with tempfile.TemporaryDirectory() as td:
         tmp = Path(td)
         res = {"machine": {"cpu_count": os.cpu_count(), "python": platform.python_version(),
                            "processor": platform.processor() or platform.machine(),
                            "load_avg_at_start": [round(x, 2) for x in os.getloadavg()]}}
-        res["eval"] = bench_eval(tmp, a.eval_objects, a.eval_trials)
-        res["collect"] = bench_collect(tmp, a.collect_objects, a.collect_scenes, a.collect_sweep)
-        res["train"] = bench_train(tmp, tmp / "data1", a.train_steps, a.train_batch, a.train_width)
-        res["machine"]["load_avg_at_end"] = [round(x, 2) for x in os.getloadavg()]
-        res["total_wall_s"] = round(time.time() - t0, 1)
-    txt = json.dumps(res, indent=1)
-    print(txt)
-    if a.out:
-        sys.path.insert(0, str(ROOT))
-        from sim.files import atomic_write_bytes
+        res["complete"] = False
 
-        atomic_write_bytes(a.out, (txt + "\n").encode())
+        def save():                 # after every section: a stopped run keeps what it measured
+            res["machine"]["load_avg_now"] = [round(x, 2) for x in os.getloadavg()]
+            res["total_wall_s"] = round(time.time() - t0, 1)
+            if a.out:
+                sys.path.insert(0, str(ROOT))
+                from sim.files import atomic_write_bytes
+
+                atomic_write_bytes(a.out, (json.dumps(res, indent=1) + "\n").encode())
+
+        if "eval" in sections:
+            res["eval"] = bench_eval(tmp, a.eval_objects, a.eval_trials)
+            save()
+        if "collect" in sections:
+            res["collect"] = bench_collect(tmp, a.collect_objects, a.collect_scenes, a.collect_sweep)
+            save()
+        if "train" in sections:
+            if "collect" not in sections:       # training data of its own (one unit)
+                studio("collect", "dataset", "--objects", "rectangle", "--scenes", 1, "--sweep", 300,
+                       "--wiggle", 0, "--out", tmp / "data1")
+            res["train"] = bench_train(tmp, tmp / "data1", a.train_steps, a.train_batch, a.train_width)
+        res["complete"] = sections >= {"eval", "collect", "train"}
+        save()
+    print(json.dumps(res, indent=1))
 
 
 if __name__ == "__main__":

@@ -20,7 +20,7 @@ STUDIO = [sys.executable, "-m", "studio.cli"]
 
 
 def studio(*args, timeout=120, **kw):
-    return subprocess.run([*STUDIO, *map(str, args)], capture_output=True, text=True, env=ENV, cwd=ROOT,
+    return subprocess.run([*STUDIO, *map(str, args)], capture_output=True, text=True, env=ENV, cwd=ROOT, check=False,
                           timeout=timeout, **kw)
 
 
@@ -161,7 +161,7 @@ def test_an_unreachable_ray_address_is_a_clear_error():
             "try:\n    cluster(1, '127.0.0.1:9', connect_timeout_s=4).__enter__()\n"
             "except WorkerError as e:\n    print('ERR', e)\n")
     t0 = time.time()
-    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=ENV, cwd=ROOT, timeout=60)
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=ENV, cwd=ROOT, timeout=60, check=False)
     assert "ERR cannot connect to the Ray cluster at '127.0.0.1:9'" in p.stdout, (p.stdout, p.stderr[-1000:])
     assert time.time() - t0 < 40
 
@@ -173,6 +173,6 @@ def test_a_world_size_that_does_not_divide_the_batch_is_refused(tiny_data, tmp_p
     # the same check inside a rank that torchrun started (its environment), before the data is read
     env = dict(ENV, WORLD_SIZE="3", RANK="0", LOCAL_RANK="0", LOCAL_WORLD_SIZE="3")
     p = subprocess.run([*STUDIO, "train", "--data", str(tiny_data), "--out", str(ck), "--steps", "2", "--batch", "4"],
-                       capture_output=True, text=True, env=env, cwd=ROOT, timeout=120)
+                       capture_output=True, text=True, env=env, cwd=ROOT, timeout=120, check=False)
     assert p.returncode == 2 and "not divisible by the world size 3" in p.stderr, p.stderr[-1000:]
     assert not list(tmp_path.iterdir())
