@@ -37,37 +37,36 @@ def _free_port() -> int:
     return p
 
 
-class _Server:
+def _uvicorn_server(config, on_stop=None):
     """uvicorn's server with the studio's signal handling: SIGINT, SIGTERM and SIGHUP all
-    ask for the same clean stop (uvicorn 0.57 re-raises a captured SIGTERM after its own
-    shutdown, which killed the process before the studio's cleanup ran: job children were
-    orphaned). A second signal during the stop makes uvicorn drop open connections."""
+    ask for the same clean stop, and the first one starts `on_stop` (ending the jobs) at
+    once. uvicorn 0.57 re-raises a captured SIGTERM after its own shutdown, which killed the
+    process before the studio's cleanup ran (job children were orphaned); here nothing is
+    re-raised. A second signal makes uvicorn drop open connections."""
+    import contextlib
 
-    def __new__(cls, config, on_stop=None):
-        import contextlib
+    import uvicorn
 
-        import uvicorn
+    class Server(uvicorn.Server):
+        stop_signal: int | None = None
 
-        class Server(uvicorn.Server):
-            stop_signal: int | None = None
+        @contextlib.contextmanager
+        def capture_signals(self):
+            def on_signal(sig, frame):
+                if self.stop_signal is None and on_stop is not None:
+                    threading.Thread(target=on_stop, name="studio-stop-jobs", daemon=True).start()
+                self.stop_signal = self.stop_signal or sig
+                self.handle_exit(sig, frame)
 
-            @contextlib.contextmanager
-            def capture_signals(self):
-                def on_signal(sig, frame):
-                    if self.stop_signal is None and on_stop is not None:
-                        # jobs start ending now, while uvicorn closes its connections
-                        threading.Thread(target=on_stop, name="studio-stop-jobs", daemon=True).start()
-                    self.stop_signal = self.stop_signal or sig
-                    self.handle_exit(sig, frame)
+            for s in STOP_SIGNALS:
+                signal.signal(s, on_signal)
+            try:
+                yield
+            finally:        # cleanup follows in cmd_serve; a late signal must not kill it
+                for s in STOP_SIGNALS:
+                    signal.signal(s, _late_signal)
 
-                old = {s: signal.signal(s, on_signal) for s in STOP_SIGNALS}
-                try:
-                    yield
-                finally:        # cleanup follows in cmd_serve; a late signal must not kill it
-                    for s in old:
-                        signal.signal(s, _late_signal)
-
-        return Server(config)
+    return Server(config)
 
 
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
@@ -174,7 +173,7 @@ def cmd_serve(a) -> int:
 
     config = uvicorn.Config(api, host=a.host, port=a.api_port, log_level="warning", access_log=False,
                             timeout_graceful_shutdown=2)
-    server = _Server(config, on_stop=app.jobs.shutdown)
+    server = _uvicorn_server(config, on_stop=app.jobs.shutdown)
     try:
         server.run()
     except KeyboardInterrupt:

@@ -16,7 +16,6 @@ exists is refused (409) unless ``overwrite: true``.
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from typing import Annotated, Any, Callable, Literal
 
@@ -297,17 +296,6 @@ def parse_params(kind: str, params) -> _Params:
         raise BadRequest(_describe(kind, e, spec.params)) from None
 
 
-def _jsonable(x):
-    """Clean params as JSON (numpy never gets here; floats are finite by validation)."""
-    if isinstance(x, dict):
-        return {str(k): _jsonable(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_jsonable(v) for v in x]
-    if isinstance(x, float) and not math.isfinite(x):
-        return None
-    return x
-
-
 def prepare(app, kind: str, params) -> tuple[dict, Callable]:
     """Validate and resolve; returns (clean params, run(ctx) for `JobManager.submit`)."""
     spec = JOB_KINDS.get(kind) if isinstance(kind, str) else None
@@ -326,14 +314,14 @@ def prepare(app, kind: str, params) -> tuple[dict, Callable]:
         res = run_in_process(ctx, spec.task, payload)
         return prep.finish(ctx, payload, res) if prep.finish is not None else res
 
-    return _jsonable(prep.params), run
+    return prep.params, run     # JSON-native: validated by the params model
 
 
 def submit_job(app, kind: str, params, rerun_of: str | None = None):
     """Validate, resolve and queue a job (the REST API, the panels and the CLI use this).
     Returns the `Job`; 400 / 404 / 409 as `StudioError` before anything is queued."""
     clean, run = prepare(app, kind, params)
-    return app.jobs.submit(kind, clean, run, request=_jsonable(dict(params or {})), rerun_of=rerun_of)
+    return app.jobs.submit(kind, clean, run, request=dict(params or {}), rerun_of=rerun_of)
 
 
 def rerun_job(app, job_id: str):
