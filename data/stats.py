@@ -102,7 +102,7 @@ def dataset_stats(dir, *, decode_every: int = 1, bins: int = 20) -> dict:
     problems: list[str] = []
     partials = [p.relative_to(root).as_posix() for p in iter_episode_files(root, "*.mcap.partial")]
     for p in partials:
-        problems.append(f"{p}: partial file present (crashed or live writer; run data.episode.recover)")
+        problems.append(f"{p}: partial file present (crashed or live writer; `studio dataset recover {root}` turns it into a valid episode)")
     overrides = {}
     try:
         if (root / INDEX_NAME).exists():
