@@ -130,6 +130,18 @@ def pose_from_msg(data: bytes) -> np.ndarray:
                      float(wrap_angle(psi, 1))])
 
 
+def _read_varint(buf, pos: int) -> tuple[int, int]:
+    """A protobuf base-128 varint at buf[pos] -> (value, position after it)."""
+    value = shift = 0
+    while True:
+        b = buf[pos]
+        pos += 1
+        value |= (b & 0x7F) << shift
+        shift += 7
+        if b < 0x80:
+            return value, pos
+
+
 def _pb_len_field(buf, pos: int, end: int, fieldno: int) -> tuple[int, int]:
     """Locate the first length-delimited protobuf field `fieldno` in buf[pos:end].
 
@@ -137,15 +149,7 @@ def _pb_len_field(buf, pos: int, end: int, fieldno: int) -> tuple[int, int]:
     JPEG bytes inside a foxglove.CompressedImage without parsing or copying it.
     """
     while pos < end:
-        tag = 0
-        shift = 0
-        while True:
-            b = buf[pos]
-            pos += 1
-            tag |= (b & 0x7F) << shift
-            shift += 7
-            if b < 0x80:
-                break
+        tag, pos = _read_varint(buf, pos)
         wt = tag & 7
         if wt == 0:
             while buf[pos] & 0x80:
@@ -156,15 +160,7 @@ def _pb_len_field(buf, pos: int, end: int, fieldno: int) -> tuple[int, int]:
         elif wt == 5:
             pos += 4
         elif wt == 2:
-            ln = 0
-            shift = 0
-            while True:
-                b = buf[pos]
-                pos += 1
-                ln |= (b & 0x7F) << shift
-                shift += 7
-                if b < 0x80:
-                    break
+            ln, pos = _read_varint(buf, pos)
             if tag >> 3 == fieldno:
                 return pos, ln
             pos += ln
