@@ -244,13 +244,13 @@ def test_unseated_current_goal_refused_or_registered_marked(page, api):
     api.post("/api/control/take")
     api.post("/api/scene/reset")                      # 8 cm above the hole
     api.post("/api/control/release")
-    g0 = api.get("/api/goal").json()["goal"]
+    g0 = api.get("/api/goal").json()["goal"] or {"created_unix": None}
     tab(page, "Goal")
     click(page, "Register goal (current pose)")
     toast(page, "not seated in the socket")
-    assert api.get("/api/goal").json()["goal"]["created_unix"] == g0["created_unix"]
-    page.get_by_label("Register anyway if not seated (marked unseated)").check()
+    assert (api.get("/api/goal").json()["goal"] or {"created_unix": None})["created_unix"] == g0["created_unix"]
+    page.get_by_label("Register anyway (unseated)").check()
     click(page, "Register goal (current pose)")
-    g = until(lambda: (x := api.get("/api/goal").json()["goal"])["created_unix"] != g0["created_unix"] and x, 10)
+    g = until(lambda: (x := api.get("/api/goal").json()["goal"]) and x["created_unix"] != g0["created_unix"] and x, 30)
     assert g["seated"] is False and g["inserted"] is False
     page.get_by_text("registered anyway: the plug was NOT seated").first.wait_for(timeout=10_000)

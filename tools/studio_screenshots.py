@@ -39,6 +39,7 @@ def main() -> int:
         with sync_playwright() as p:
             b = p.chromium.launch(executable_path="/usr/bin/chromium", args=CHROMIUM_ARGS)
             pg = b.new_page(viewport={"width": 1440, "height": 900})
+            pg.set_default_timeout(180_000)      # software WebGL on a loaded machine is slow
             pg.goto(s.page)
             pg.get_by_role("tab", name="Goal", exact=True).wait_for(timeout=60_000)
             time.sleep(3)

@@ -17,8 +17,8 @@ class FinetunePanel(Panel):
         g = self.gui
         g.add_markdown("One click: about 4 simulated minutes of targeted data around the goal, "
                        "fine-tune from the chosen checkpoint, evaluate before and after (same seeds).")
-        self.init = g.add_dropdown("From checkpoint (the loaded policy)", self._ckpts() or ["generalist"])
-        self.out = g.add_text("Output name (empty: <object>-ft, next free)", "")
+        self.init = g.add_dropdown("From checkpoint", self._ckpts() or ["generalist"])
+        self.out = g.add_text("Output name", "", hint="empty: the first free <object>-ft[-N]")
         self.minutes = g.add_number("Sim minutes of data", FinetuneConfig.sim_minutes, min=0.05, max=60, step=0.5)
         self.steps = g.add_number("Train steps", FinetuneConfig.steps, min=1, max=200000, step=50)
         self.trials = g.add_number("Eval trials", FinetuneConfig.eval_trials, min=1, max=200, step=1)

@@ -14,7 +14,7 @@ class GoalPanel(Panel):
         g.add_markdown("Mate the plug in the socket (Teleop), then register the pose as p_goal — "
                        "or let the scripted guided insertion do it.")
         self.reg = g.add_button("Register goal (current pose)")
-        self.anyway = g.add_checkbox("Register anyway if not seated (marked unseated)", initial_value=False)
+        self.anyway = g.add_checkbox("Register anyway (unseated)", initial_value=False)
         self.auto = g.add_button("Register goal (auto)")
         self.ghost = g.add_checkbox("Show goal ghost", initial_value=True)
         self.info = g.add_markdown("no goal registered")

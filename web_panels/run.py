@@ -40,15 +40,19 @@ class RunPanel(Panel):
         self._reset_data()
         series = lambda: ({"label": "iter"}, {"label": "pred", "stroke": "#e8590c", "width": 2},
                           {"label": "true", "stroke": "#1c7ed6", "width": 2})
-        axes = ({"size": 26}, {"size": 46})
+        # No per-plot titles (they cost the height that keeps all five on a 900-px screen): the
+        # y axis carries the component's name; the phase plot's title names the phases.
         self.plots = []
         for i, (label, _) in enumerate(COMPONENTS):
-            self.plots.append(g.add_uplot(self._data(i), series(), title=f"{label}, arcsinh axis", height=112,
-                                          axes=axes, legend={"show": i == 0},
+            self.plots.append(g.add_uplot(self._data(i), series(), height=92,
+                                          axes=({"size": 22}, {"size": 62, "space": 18, "label": f"{label} asinh",
+                                                              "labelSize": 16}),
+                                          legend={"show": i == 0},
                                           scales={"x": {"time": False}, "y": {"distr": 4, "asinh": 0.5}}))
         self.phase_plot = g.add_uplot(
             self._phase_data(), ({"label": "iter"}, *({"label": n, "stroke": c, "width": 6} for _, n, c in PHASES)),
-            title="controller phase", height=96, axes=axes,
+            title="phase: 1 coarse (orange) · 2 fine z (blue) · 3 contact (green)", height=80,
+            axes=({"size": 22}, {"size": 62, "label": "phase", "labelSize": 16}), legend={"show": False},
             scales={"x": {"time": False}, "y": {"auto": False, "range": [0.5, 3.5]}})
         with g.add_folder("Options", expand_by_default=False):
             self.seed = g.add_number("Seed", 0, min=0, max=2**31 - 1, step=1)
