@@ -11,11 +11,12 @@ loopback ports. Three rules stop it from driving the studio:
 - **Origin**: when a browser sends ``Origin`` (every cross-origin request, every websocket
   handshake, every POST), it must be one of the studio's own origins: a host accepted above
   on one of the studio's ports (page, API). ``Sec-Fetch-Site: cross-site`` is refused too.
-- **State-changing requests** (POST, PUT, PATCH, DELETE) need ``Content-Type:
-  application/json`` or the ``X-Studio-Client`` header (anything but a browser's own
-  origin): a browser cannot send either cross-site without a CORS preflight, which the
-  studio never grants, so a body-less cross-site form POST fails even where Origin is
-  missing.
+- **State-changing requests** (POST, PUT, PATCH, DELETE) that carry a body or a browser's
+  marks (Origin, Referer, Cookie, Sec-Fetch-*) need ``Content-Type: application/json`` or
+  the ``X-Studio-Client`` header (anything but a browser's own origin): a browser cannot
+  send either cross-site without a CORS preflight, which the studio never grants, so a
+  cross-site form POST fails even where Origin is missing. A body-less POST with none of
+  those marks comes from a script (curl, a CI job), not from a page, and passes.
 
 In token mode bound to a wildcard address (``0.0.0.0``, ``::``) the names the machine is
 reached by are unknown: any Host is accepted and Origin must name the host the request was
@@ -32,6 +33,9 @@ from urllib.parse import urlsplit
 LOOPBACK_NAMES = frozenset({"127.0.0.1", "localhost", "::1"})
 WILDCARD_BINDS = frozenset({"0.0.0.0", "::", ""})
 CLIENT_HEADER = "x-studio-client"      # scripts may send it instead of a JSON content type
+# Headers every current browser adds to a page's POST (Origin on every non-GET request,
+# Sec-Fetch-* since 2020, Referer and Cookie on forms): a request with none is not a page's.
+BROWSER_MARKS = ("origin", "referer", "cookie", "sec-fetch-site", "sec-fetch-mode", "sec-fetch-dest")
 PROXY_HEADER = "x-studio-proxy"        # the token gate's secret for the inner viser port
 STATE_CHANGING = frozenset({"POST", "PUT", "PATCH", "DELETE"})
 
@@ -102,7 +106,12 @@ class OriginPolicy:
             return 403, "cross-site request refused: only the studio's own pages may drive it"
         if method.upper() in STATE_CHANGING and not origin_ok:
             ctype = (headers.get("content-type") or "").split(";")[0].strip().lower()
-            if ctype != "application/json" and headers.get(CLIENT_HEADER) is None:
+            # A script (curl, httpx, the CI examples) sends a body-less POST with none of a
+            # browser's marks and may: no page can make a browser send a request without
+            # them. Anything with a body, or with a browser's marks, must be JSON or carry
+            # the studio header.
+            browser = any(headers.get(h) is not None for h in BROWSER_MARKS)
+            if (ctype or browser) and ctype != "application/json" and headers.get(CLIENT_HEADER) is None:
                 return 415, ("state-changing requests need 'Content-Type: application/json' (a JSON body, "
                              "{} will do) or an 'X-Studio-Client' header")
         return None

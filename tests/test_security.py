@@ -39,12 +39,16 @@ def test_cross_origin_and_rebinding_refused_on_the_api(server, api):
         assert api.post(path, headers={"Origin": EVIL, **H}).status_code == 403, path
         assert api.post(path, headers={"Origin": "null"}, json={}).status_code == 403, path
         assert api.post(path, headers={"Sec-Fetch-Site": "cross-site"}, json={}).status_code == 403, path
-        # a body-less POST with neither JSON nor the studio header (a form, a no-cors fetch)
-        r = api.post(path)
-        assert r.status_code == 415 and "X-Studio-Client" in r.json()["detail"], path
+        # a body-less POST with a browser's marks but neither JSON nor the studio header
+        # (a form or a no-cors fetch from a browser that left Origin out)
+        for mark in ({"Referer": f"{EVIL}/page"}, {"Sec-Fetch-Mode": "no-cors"}, {"Cookie": "a=b"}):
+            r = api.post(path, headers=mark)
+            assert r.status_code == 415 and "X-Studio-Client" in r.json()["detail"], (path, mark)
         r = api.post(path, content=b"a=b", headers={"content-type": "application/x-www-form-urlencoded"})
         assert r.status_code == 415, path
     assert api.post("/api/scene", content=b'{"seed": 1}', headers={"content-type": "text/plain"}).status_code == 415
+    # a script's body-less POST (no browser marks: curl, httpx, the contract checks) passes
+    assert api.post("/api/teleop/stop").status_code == 200
     # DNS rebinding: the page's own domain resolves to 127.0.0.1, the Host header says so
     for path in ("/api/health", "/api/state", "/openapi.json"):
         r = api.get(path, headers={"Host": f"evil.example:{server.api_port}"})
