@@ -1,0 +1,47 @@
+#!/usr/bin/env bash
+# The studio's default generalist, trained on the procedural object universe (issue 13),
+# end to end and resumable: re-run the same command after any stop — generated object
+# files are kept, finished (object, scene) units are skipped, and training continues from
+# its last atomic state.
+#
+#   objects: the 20 paper training objects + N_UNIVERSE procedural objects drawn with
+#            generator seed 1000 (`studio objects generate` refuses shapes within IoU 0.9
+#            of any held-out object); a validation set of 20 procedural objects from seed
+#            2000 is generated too and never trained on: choices are made on it.
+#   data:    paper objects x 4 scenes x (500 sweep + 200 wiggle), universe objects x 2
+#            scenes x (300 sweep + 120 wiggle), all at 96 px, 60 deg 4x MSAA wrist
+#            cameras, plug and housing colours over the whole hue range, wrist camera
+#            mounts jittered by up to 1 mm / 1 deg per scene
+#   train:   from the paper-protocol generalist (checkpoints/paper_generalist, = v8), lr
+#            2e-4, Δψ weighted 2, STEPS steps x batch 32, bf16, on 75 % of the episodes
+#   (the shipped u1 was trained on 351 of the 400 universe units: its collection was
+#   stopped to leave time to train; see docs/RESULTS.md)
+# Environment: N_UNIVERSE (200), STEPS (4000), WORKERS (1), THREADS (1), FRACTION (0.75),
+# ROOT_RUNS (runs/universe), INIT (the paper-protocol checkpoint).
+set -euo pipefail
+cd "$(dirname "$0")/.."
+export MUJOCO_GL=egl
+N=${N_UNIVERSE:-200}
+STEPS=${STEPS:-4000}
+R=${ROOT_RUNS:-runs/universe}
+INIT=${INIT:-checkpoints/paper_generalist.safetensors}
+[[ -f $INIT ]] || INIT=checkpoints/generalist.safetensors
+W=(--workers "${WORKERS:-1}")
+.venv/bin/studio collect dataset --help | grep -q -- --workers || W=()
+RAND=(--object-colors random --cam-jitter-mm 1 --cam-jitter-deg 1)
+mkdir -p "$R"
+[[ -f $R/objects_train/DONE ]] || {
+  .venv/bin/studio objects generate --n "$N" --seed 1000 --out "$R/objects_train"
+  touch "$R/objects_train/DONE"; }
+[[ -f $R/objects_val/DONE ]] || {
+  .venv/bin/studio objects generate --n 20 --seed 2000 --out "$R/objects_val"
+  touch "$R/objects_val/DONE"; }
+.venv/bin/studio collect dataset --objects train --scenes 4 --sweep 500 --wiggle 200 --out "$R/paper_data" \
+  --seed 11 "${RAND[@]}" "${W[@]}"
+.venv/bin/studio collect dataset --objects "$R/objects_train" --scenes 2 --sweep 300 --wiggle 120 \
+  --out "$R/universe_data" --seed 12 "${RAND[@]}" "${W[@]}"
+# --threads 1: with other work on the cores, two OpenMP threads stalled each other (0.13
+# against 2-3.7 steps/s); --preload needs ~11 GB for the whole data at 96 px.
+.venv/bin/studio train --data "$R/paper_data" "$R/universe_data" --init "$INIT" --out "$R/universe_u1.safetensors" \
+  --steps "$STEPS" --batch 32 --lr 2e-4 --yaw-weight 2 --ckpt-every 250 --val-every "$((STEPS / 2))" --seed 21 \
+  --precision bf16 --threads "${THREADS:-1}" --preload --fraction "${FRACTION:-0.75}"
