@@ -53,7 +53,6 @@ from sim.pose import ominus, oplus, wrap_angle
 PHASE_COARSE = 1
 PHASE_FINE = 2
 PHASE_CONTACT = 3
-PHASE_NAMES = {PHASE_COARSE: "coarse", PHASE_FINE: "fine", PHASE_CONTACT: "contact"}
 
 
 @dataclass

@@ -71,12 +71,6 @@ def to_mm_deg(delta_p):
     return np.concatenate([d[..., :3] * 1000.0, np.degrees(d[..., 3:4])], axis=-1)
 
 
-def yaw_from_matrix(R) -> float:
-    """Yaw (rad) about world z of a rotation matrix (3, 3) whose x axis is ~horizontal."""
-    R = np.asarray(R)
-    return float(np.arctan2(R[1, 0], R[0, 0]))
-
-
 def rot_z(psi: float) -> np.ndarray:
     """(3, 3) rotation about z by psi (rad)."""
     c, s = np.cos(psi), np.sin(psi)

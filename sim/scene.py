@@ -7,7 +7,7 @@ recompiling; colours and lights are randomised on the compiled model's arrays.
 """
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 
 import numpy as np
 
@@ -261,13 +261,3 @@ def _with_clearance(spec: ObjectSpec, clearance_mm: float) -> ObjectSpec:
 def effective_spec(spec: ObjectSpec, cfg: WorkcellConfig) -> ObjectSpec:
     """The object as simulated: the config may override its clearance."""
     return spec if cfg.clearance_mm is None else _with_clearance(spec, cfg.clearance_mm)
-
-
-@dataclass
-class SceneRandomization:
-    """What a randomisation drew, for logging with an episode."""
-
-    socket_pose: list[float]
-    n_distractors: int
-    table_rgb: list[float] = field(default_factory=list)
-    light_diffuse: list[float] = field(default_factory=list)

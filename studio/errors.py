@@ -38,7 +38,3 @@ class Conflict(StudioError):
     """The command is valid but not now (no goal yet, another client drives, busy)."""
 
     status = 409
-
-
-class Forbidden(StudioError):
-    status = 403
