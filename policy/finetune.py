@@ -59,18 +59,14 @@ class FinetuneConfig:
     rollout_rounds: int = 2
     rollout_max_iters: int = 20       # controller iterations per attempt (short: more attempts)
     # The scripted operator lifts before off-hole gestures and aims evenly out to 9 mm, so
-    # the targeted wiggle shows the plug on the top face well off the hole (53 % of frames
-    # > 3 mm off against 18 % with the default operator), where the generalist's failures
-    # rest (data.collect.scripted_wiggle).
+    # the targeted wiggle shows the plug on the top face well off the hole, where the
+    # generalist's failures rest (data.collect.scripted_wiggle; docs/RESULTS.md).
     wiggle_rub_power: float = 1.0
     wiggle_lift_to_move: bool = True
-    # Steps: 400 at lr 1e-4 and 800 at 3e-4 both gave 2/10 on automate-00417 from the v4
-    # generalist, and 800 gave doughnut no more than 400 with the rollout rounds (measured):
-    # the faster count is the default.
+    # Steps: more did not measure better (docs/RESULTS.md, "Fine-tuning"): the faster count.
     steps: int = 400
     batch: int = 32
-    # With the rollout rounds, lr 3e-4 gave doughnut 28/30 at its registered socket (trial
-    # seeds 100, 7, 8) against 24-25 at 1e-4 (tools/finetune_variants.py, measured).
+    # lr 3e-4 measured better than 1e-4 with the rollout rounds (docs/RESULTS.md, "Fine-tuning").
     lr: float = 3e-4
     eval_trials: int = 10
     eval_seed: int = 100

@@ -28,32 +28,23 @@ class WorkcellConfig:
     """Everything that shapes the simulated workcell; saved with every run and episode."""
 
     image_size: int = 96                 # wrist camera resolution (square, px); 96..224
-    # Wrist cameras: 60 deg shows the socket at 0.85 px/mm from contact height (90 deg: 0.5)
-    # and still sees it from every sweep-box corner; 4x MSAA keeps edge positions below a
-    # pixel. Against 90 deg aliased, same recipe: zero-shot 120/150 vs 76/150 (docs/RESULTS.md).
+    # Wrist cameras: 60 deg resolves the socket's edges from contact height and still sees it
+    # from every sweep-box corner; MSAA keeps edge positions below a pixel (docs/RESULTS.md).
     cam_fovy_deg: float = 60.0           # wrist camera vertical fov (deg)
     cam_offsamples: int = 4              # MSAA samples of the offscreen buffer (0 = aliased edges)
     timestep: float = 0.002              # physics step (s)
     ctrl_dt: float = 0.01                # control tick: IK + servo targets (s)
     max_lin_speed: float = 0.15          # TCP waypoint following (m/s)
     max_yaw_speed: float = 1.2           # (rad/s)
-    max_push_m: float = 0.003            # commanded tip never more than this below measured
-    # (3 mm: about 5 N of push. At 6 mm friction on the top face held the plug against the
-    # c2f wiggle: 41/48 vs 48/48 c2f rollouts driven by true or 1 mm-noisy Δp on cross, key,
-    # round-1 and type-c, 6 seeds each.)
-    # Integral tracking of the commanded tip in x, y, yaw (1/s; 0 = the bare joint servo).
-    # The joint-space servo turns the bounded downward push into a sideways lean of about
-    # the push depth: a plug on a socket's top face 2.5-6 mm off, sent to the hole, stops
-    # ~3 mm short whatever the friction or joint gains and drops in 2 of 36 times; tracked
-    # exactly at 20 /s, 36 of 36 within one 0.4 s phase-3 move (6 /s: 34; with the dead band
-    # below 25 of 36, the rest left for the c2f wiggle; tools/servo_lean.py,
-    # results/workcell/servo_lean.json). A real arm's Cartesian impedance has no such lean.
+    # Commanded tip never more than this below measured (about 5 N of push; more lets
+    # friction on the top face hold the plug against the c2f wiggle, docs/RESULTS.md).
+    max_push_m: float = 0.003
+    # Integral tracking of the commanded tip in x, y, yaw (1/s; 0 = the bare joint servo):
+    # the joint-space servo turns the downward push into a sideways lean that a real arm's
+    # Cartesian impedance does not have (docs/RESULTS.md, "The arm's lean under a push").
     track_gain: float = 20.0
     # Horizontal error the tracking loop leaves alone (m): within it the tip keeps the bare
-    # servo's sideways compliance, so the 1 mm chamfer can still steer a plug into a tight
-    # hole; beyond it the lean is integrated away. Exact tracking (0) made the arm stiff:
-    # 0.1 mm clearance 17/40 against 32/40 untracked; 0.5 / 1.0 / 1.5 mm: 27 / 28 / 33 of 40
-    # with 0.5 mm clearance unchanged (36-37/40), zero-shot 127 -> 137/150 at 1.5 mm
+    # servo's sideways compliance, so the chamfer can still steer a plug into a tight hole
     # (docs/RESULTS.md, "The arm's lean under a push").
     track_deadband_m: float = 0.0015
     kp: tuple[float, ...] = (450.0, 450.0, 350.0, 350.0, 200.0, 200.0, 200.0)
