@@ -37,7 +37,7 @@ class Recipe:
     wiggle_per_scene: int = 250
     seed: int = 0
     image_size: int = 96
-    hz: float = 15.0
+    hz: float = CollectConfig.hz
     cam_fovy_deg: float = WorkcellConfig.cam_fovy_deg      # wrist camera fov (deg)
     cam_offsamples: int = WorkcellConfig.cam_offsamples    # MSAA samples (0 = aliased)
     wiggle_rub_power: float = CollectConfig.wiggle_rub_power  # reach of the rubbing gestures

@@ -137,11 +137,11 @@ def finetune(spec: ObjectSpec, init_ckpt: str | Path, out_ckpt: str | Path, work
 
     # collect
     t = time.time()
-    n_total = int(round(cfg.sim_minutes * 60 * 15))
+    n_total = int(round(cfg.sim_minutes * 60 * CollectConfig.hz))
     n_wiggle = int(round(cfg.wiggle_fraction * n_total))
     n_rollout = int(round(cfg.rollout_fraction * n_total))
     n_sweep = n_total - n_wiggle - n_rollout
-    ccfg = CollectConfig(hz=15.0, shuffle_appearance=True, shuffle_every=4,
+    ccfg = CollectConfig(shuffle_appearance=True, shuffle_every=4,
                          wiggle_rub_power=cfg.wiggle_rub_power, wiggle_lift_to_move=cfg.wiggle_lift_to_move)
     data_dir = work / "data"
     if data_dir.exists() and any(data_dir.iterdir()):

@@ -152,7 +152,7 @@ def rollout_collector(checkpoint: str, samples_per_scene: int, max_iters: int):
     from policy.rollout import PolicyPredictor
 
     pol, _ = load_checkpoint(checkpoint)
-    cfg = CollectConfig(hz=15.0)
+    cfg = CollectConfig()
     rcfg = RolloutConfig(controller="c2f", max_iters=max_iters)
 
     def collect(wc, unit, goal, s, base, spec, progress, cancel):

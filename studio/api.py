@@ -33,6 +33,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from starlette.datastructures import Headers
 from starlette.exceptions import HTTPException
 
+from policy.rollout import CONTROLLERS
 from studio.app import DEFAULT_LIMITS, MAX_TELEOP_SPEED, StudioApp
 from studio.errors import StudioError
 from studio.jobs import KINDS, STATES, rerun_job, submit_job
@@ -105,7 +106,7 @@ class JobReq(_Req):
 
 
 class InsertReq(_Req):
-    controller: Literal["c2f", "direct", "oracle"] = "c2f"
+    controller: Literal[CONTROLLERS] = "c2f"  # the one registry (policy.rollout)
     seed: Seed | None = None
     random_start: bool = True
     speed: Annotated[float, Field(ge=0.0, le=50.0, allow_inf_nan=False, description="x real time; 0 = max")] = 2.0

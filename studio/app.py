@@ -652,7 +652,7 @@ class StudioApp:
         out = self.store.dataset_dir(name, create=True)
         # One recording is one episode (its success label belongs to the whole attempt),
         # not 30-s files as for the sweeps.
-        cfg = CollectConfig(hz=15.0, tags=["teleop", *tags], episode_samples=10**7)
+        cfg = CollectConfig(tags=["teleop", *tags], episode_samples=10**7)
         self.recorder = Collector(self.wc, out, "wiggle", self.goal, seed=self.scene_seed, cfg=cfg)
         self.recorder.resync()
         self.rec = {"active": True, "dataset": name, "samples": 0, "started_wall": time.time(),
