@@ -102,22 +102,18 @@ class EpisodeWriter:
                              index_types=IndexType.ALL, enable_crcs=True)
         self._w.start(profile="", library=LIBRARY)
         self._w.add_metadata(METADATA_NAME, _metadata_record(meta))
-        img_sid = self._w.register_schema(
-            CompressedImage.DESCRIPTOR.full_name, "protobuf",
-            build_file_descriptor_set(CompressedImage).SerializeToString())
-        pose_sid = self._w.register_schema(
-            PoseInFrame.DESCRIPTOR.full_name, "protobuf",
-            build_file_descriptor_set(PoseInFrame).SerializeToString())
+        def pb_schema(cls) -> int:
+            return self._w.register_schema(cls.DESCRIPTOR.full_name, "protobuf",
+                                           build_file_descriptor_set(cls).SerializeToString())
+
+        img_sid = pb_schema(CompressedImage)
+        pose_sid = pb_schema(PoseInFrame)
         label_sid = self._w.register_schema("easyinsert.Label", "jsonschema",
                                             json.dumps(LABEL_JSON_SCHEMA).encode())
         ep_sid = self._w.register_schema("easyinsert.EpisodeMeta", "jsonschema",
                                          json.dumps(EPISODE_JSON_SCHEMA).encode())
-        tf_sid = self._w.register_schema(
-            FrameTransforms.DESCRIPTOR.full_name, "protobuf",
-            build_file_descriptor_set(FrameTransforms).SerializeToString())
-        cal_sid = self._w.register_schema(
-            CameraCalibration.DESCRIPTOR.full_name, "protobuf",
-            build_file_descriptor_set(CameraCalibration).SerializeToString())
+        tf_sid = pb_schema(FrameTransforms)
+        cal_sid = pb_schema(CameraCalibration)
         self._ch_img = tuple(
             self._w.register_channel(t, "protobuf", img_sid, {"camera": name})
             for t, name in zip(TOPIC_IMAGES, meta.camera_names))
