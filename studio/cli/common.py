@@ -126,5 +126,10 @@ def number(value: float, what: str, lo: float | None = None, hi: float | None = 
     return value
 
 
+def die_units(e) -> None:
+    """A unit-based build (dataset, rollouts) stopped by a worker failure: finished units stay."""
+    die(f"{e} (finished units are kept; rerun the same command to resume)", 1)
+
+
 def print_json(obj: Any) -> None:
     print(json.dumps(obj, default=str))

@@ -7,7 +7,7 @@ import sys
 import time
 from pathlib import Path
 
-from studio.cli.common import config_arg, die, number, progress_bar, resolve
+from studio.cli.common import config_arg, die, die_units, number, progress_bar, resolve
 
 
 def _stop_on_signals():
@@ -89,7 +89,7 @@ def cmd_collect_dataset(a) -> int:
     try:
         res = build(r, a.out, progress=cb, workers=a.workers, address=a.ray_address)
     except WorkerError as e:
-        die(f"{e} (finished units are kept; rerun the same command to resume)", 1)
+        die_units(e)
     finally:
         bar.close()
     print(json.dumps(res))

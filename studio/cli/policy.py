@@ -6,7 +6,7 @@ import sys
 import time
 from pathlib import Path
 
-from studio.cli.common import (command_line, config_arg, die, expand, number, parse_range, progress_bar,
+from studio.cli.common import (command_line, config_arg, die, die_units, expand, number, parse_range, progress_bar,
                                resolve, write_json)
 
 
@@ -76,7 +76,7 @@ def cmd_collect_rollouts(a) -> int:
     except (ValueError, NotADirectoryError, CheckpointError) as e:
         die(str(e))
     except WorkerError as e:
-        die(f"{e} (finished units are kept; rerun the same command to resume)", 1)
+        die_units(e)
     finally:
         bar.close()
     print(json.dumps(res))
