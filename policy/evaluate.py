@@ -150,9 +150,17 @@ class PredictorSpec:
         return PolicyPredictor(pol, n_samples=self.n_samples, ddim_steps=self.ddim_steps)
 
 
-def _worker_setup(pspec: PredictorSpec | None, cfg: EvalConfig) -> dict:
-    """A Ray worker's state: its predictor (loaded once) and a workcell per object met."""
-    return {"predictor": pspec.build() if pspec is not None else None, "cfg": cfg, "workcells": {}}
+def _worker_setup(pspec: PredictorSpec | None, cfg: EvalConfig, predictor: Predictor | None = None) -> dict:
+    """A worker's state: its predictor (loaded once, or the driver's own) and a workcell
+    per object met."""
+    if predictor is None and pspec is not None:
+        predictor = pspec.build()
+    return {"predictor": predictor, "cfg": cfg, "workcells": {}}
+
+
+def _worker_teardown(state: dict) -> None:
+    for wc in state["workcells"].values():
+        wc.close()
 
 
 def _worker_trial(state: dict, item: tuple[ObjectSpec, int]) -> tuple[dict, WorkcellConfig, float]:
@@ -167,10 +175,12 @@ def _worker_trial(state: dict, item: tuple[ObjectSpec, int]) -> tuple[dict, Work
 
 def evaluate_workers(specs: Iterable[ObjectSpec], pspec: PredictorSpec | None, cfg: EvalConfig, *,
                      workers: int, address: str | None = None, on_trial: TrialHook | None = None,
-                     cancel: threading.Event | None = None) -> tuple[list[dict], list[dict]]:
-    """`evaluate` with the (object, trial) units spread over Ray workers (data.workers):
-    the same rows and trial records as in process, since every trial depends only on
-    (cfg.seed, object, trial). on_trial is called in (object, trial) order."""
+                     cancel: threading.Event | None = None,
+                     predictor: Predictor | None = None) -> tuple[list[dict], list[dict]]:
+    """`evaluate` with the (object, trial) units spread over workers (data.workers: this
+    process and Ray actors): the same rows and trial records as in process, since every
+    trial depends only on (cfg.seed, object, trial). on_trial is called in (object,
+    trial) order. predictor: this process's, if already loaded (built from pspec else)."""
     from data.workers import map_units
 
     if cfg.controller != "oracle" and pspec is None:
@@ -182,9 +192,11 @@ def evaluate_workers(specs: Iterable[ObjectSpec], pspec: PredictorSpec | None, c
         if on_trial is not None:
             on_trial(items[i][0].name, items[i][1], res[0])
 
-    out = map_units(_worker_setup, (pspec if cfg.controller != "oracle" else None, cfg), _worker_trial, items,
+    setup_args = (pspec if cfg.controller != "oracle" else None, cfg)
+    local = _worker_setup(*setup_args, predictor) if predictor is not None and address is None else None
+    out = map_units(_worker_setup, setup_args, _worker_trial, items,
                     workers=workers, address=address, on_result=on_result, cancel=cancel,
-                    label=lambda it: f"{it[0].name} trial {it[1]}")
+                    label=lambda it: f"{it[0].name} trial {it[1]}", local_state=local, teardown=_worker_teardown)
     rows, trials = [], []
     for k, sp in enumerate(specs):
         got = [r for r in out[k * cfg.trials:(k + 1) * cfg.trials] if r is not None]

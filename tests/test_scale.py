@@ -26,7 +26,7 @@ def studio(*args, timeout=120, **kw):
 
 @pytest.fixture(scope="module")
 def ray_address():
-    """A 2-CPU local Ray cluster (loopback) for this module; yields its address."""
+    """A 2-CPU local Ray cluster for this module; yields its address."""
     import ray
 
     from data.workers import cluster
@@ -176,3 +176,71 @@ def test_a_world_size_that_does_not_divide_the_batch_is_refused(tiny_data, tmp_p
                        capture_output=True, text=True, env=env, cwd=ROOT, timeout=120, check=False)
     assert p.returncode == 2 and "not divisible by the world size 3" in p.stderr, p.stderr[-1000:]
     assert not list(tmp_path.iterdir())
+
+
+_HYBRID = r'''
+import json, os, sys, threading, time
+import ray
+from data.workers import map_units, prestart
+
+def setup(tag):
+    return {"tag": tag, "pid": os.getpid()}
+
+def unit(state, x):
+    time.sleep(0.4)
+    if x == FAIL:
+        raise ValueError(f"bad unit {x}")
+    return [x, x * x, state["pid"]]
+
+FAIL = int(sys.argv[2])
+n = int(sys.argv[1])
+seen = []
+prestart(2)
+try:
+    out = map_units(setup, ("t",), unit, list(range(n)), workers=2, on_result=lambda i, r: seen.append(i),
+                    label=lambda x: f"#{x}")
+    print(json.dumps({"out": out, "seen": seen, "driver": os.getpid(), "ray_up": ray.is_initialized(),
+                      "threads": sorted(t.name for t in threading.enumerate())}))
+except Exception as e:
+    print(json.dumps({"error": f"{type(e).__name__}: {e}", "ray_up": ray.is_initialized()}))
+'''
+
+
+def _hybrid(n: int, fail: int = -1) -> dict:
+    p = subprocess.run([sys.executable, "-c", _HYBRID, str(n), str(fail)], capture_output=True, text=True,
+                       env=ENV, cwd=ROOT, timeout=120, check=False)
+    assert p.returncode == 0, p.stderr[-2000:]
+    return json.loads(p.stdout.strip().splitlines()[-1])
+
+
+def test_a_local_run_shares_units_between_the_driver_and_a_ray_actor():
+    """--workers 2 without an address: the driver runs units while Ray starts and one
+    actor takes the rest; results in item order, reported in order, Ray down after."""
+    r = _hybrid(16)
+    assert [o[:2] for o in r["out"]] == [[x, x * x] for x in range(16)]
+    assert r["seen"] == list(range(16))
+    pids = {o[2] for o in r["out"]}
+    assert r["driver"] in pids and len(pids) == 2, pids      # both the driver and an actor ran units
+    assert not r["ray_up"] and "ray-prestart" not in r["threads"] and "ray-dispatch" not in r["threads"]
+
+
+def test_a_job_shorter_than_rays_start_up_finishes_in_the_driver():
+    r = _hybrid(2)
+    assert [o[:2] for o in r["out"]] == [[0, 0], [1, 1]] and {o[2] for o in r["out"]} == {r["driver"]}
+
+
+def test_a_unit_failing_in_the_driver_or_an_actor_is_named():
+    r = _hybrid(10, fail=0)         # unit 0 runs in the driver, first
+    assert r["error"].startswith("WorkerError: unit #0 failed") and "bad unit 0" in r["error"], r
+    assert not r["ray_up"]
+    r = _hybrid(40, fail=39)        # the last unit: whichever worker takes it
+    assert "unit #39 failed" in r["error"] and "bad unit 39" in r["error"], r
+
+
+def test_a_local_cluster_is_refused_without_rays_token_authentication():
+    """Ray binds its ports on every interface; without its token nothing may start."""
+    p = subprocess.run([sys.executable, "-c", "from data.workers import cluster, WorkerError\n"
+                        "try:\n    cluster(1).__enter__()\nexcept WorkerError as e:\n    print('ERR', e)\n"],
+                       capture_output=True, text=True, env=dict(ENV, RAY_AUTH_MODE="disabled"), cwd=ROOT,
+                       timeout=60, check=False)
+    assert "ERR Ray token authentication is off (RAY_AUTH_MODE=disabled)" in p.stdout, (p.stdout, p.stderr[-800:])

@@ -158,7 +158,11 @@ def cmd_train(a) -> int:
 
 # --------------------------------------------------------------------------- eval
 def cmd_eval(a) -> int:
-    from data.workers import WorkerError, uses_ray
+    from data.workers import WorkerError, prestart, uses_ray
+
+    workers_check(a)
+    if not a.rrd:
+        prestart(a.workers, a.ray_address)     # Ray comes up while torch loads
     from policy.evaluate import (
         EvalConfig,
         PredictorSpec,
@@ -168,7 +172,6 @@ def cmd_eval(a) -> int:
     )
     from policy.rollout import PolicyPredictor
 
-    workers_check(a)
     if a.rrd and uses_ray(a.workers, a.ray_address):
         die("--rrd records in this process: use it with --workers 1 and no --ray-address")
     if a.rrd and Path(a.rrd).is_dir():
@@ -202,7 +205,7 @@ def cmd_eval(a) -> int:
         if uses_ray(a.workers, a.ray_address):
             pspec = PredictorSpec(str(ckpt), a.samples, a.ddim_steps, device) if ckpt else None
             rows, trials = evaluate_workers(specs, pspec, cfg, workers=a.workers, address=a.ray_address,
-                                            on_trial=on_trial)
+                                            on_trial=on_trial, predictor=predictor)
         elif a.rrd:
             from policy.eval_recording import TrialRecorder
 
