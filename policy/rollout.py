@@ -37,7 +37,7 @@ class PolicyPredictor:
         """Restart the sampler's noise stream (the evaluation gives each trial its own)."""
         self.gen.manual_seed(int(seed))
 
-    @torch.no_grad()
+    @torch.inference_mode()   # no autograd bookkeeping at all (bench/bench_tick.py measures the gain)
     def __call__(self, img_a: np.ndarray, img_b: np.ndarray) -> np.ndarray:
         x = torch.from_numpy(np.stack([img_a, img_b])).permute(0, 3, 1, 2).unsqueeze(0)
         s = self.policy.predict(x, n_samples=self.n_samples, ddim_steps=self.ddim_steps,
