@@ -23,14 +23,16 @@ def cmd_experiment(a) -> int:
         return 0
     from contextlib import nullcontext
 
-    from data.workers import WorkerError, cluster, uses_ray
+    from data.workers import WorkerError, cluster, local_actors, uses_ray
     from studio.cli.common import die
     from studio.cli.policy import workers_check
 
     workers_check(a)
     try:
-        # One Ray connection for all the variants' evaluations (each starts its own actors).
-        with cluster(a.workers, a.ray_address) if uses_ray(a.workers, a.ray_address) else nullcontext():
+        # One Ray connection for all the variants' evaluations (each starts its own actors;
+        # locally this process is one of the workers, so the cluster needs one CPU less).
+        ray_cpus = local_actors(a.workers, a.ray_address)
+        with cluster(ray_cpus, a.ray_address) if uses_ray(a.workers, a.ray_address) else nullcontext():
             out = run_experiment(a.name, trials=a.trials, checkpoint=a.checkpoint, data=a.data,
                                  train_steps=a.train_steps or 1500, log=log, workers=a.workers,
                                  ray_address=a.ray_address)
