@@ -260,14 +260,19 @@ def check_dataset(dir, cfg: QualityConfig | None = None) -> list[Flag]:
         rel = p.split(":", 1)[0]
         flags.append(Flag("unreadable", "", rel, [], p, [f"studio dataset stats {shlex.quote(str(dir))}"]))
     for row in rows:
-        try:
-            r = EpisodeReader(row.path, p_goal=row.p_goal)
-        except (ValueError, OSError) as e:
-            flags.append(Flag("unreadable", row.episode_id, row.relpath, [], str(e), curation_commands(dir, row.episode_id)))
-            continue
-        with r:
-            flags.extend(_check_episode(r, row, cfg, dir))
+        flags.extend(check_episode(row, dir, cfg))
     return flags
+
+
+def check_episode(row, dir, cfg: QualityConfig | None = None) -> list[Flag]:
+    """Quality flags of one index row's episode (`data.index.EpisodeRow`, its effective goal);
+    an unreadable file gives one "unreadable" flag. dir: the dataset path the commands name."""
+    try:
+        r = EpisodeReader(row.path, p_goal=row.p_goal)
+    except (ValueError, OSError) as e:
+        return [Flag("unreadable", row.episode_id, row.relpath, [], str(e), curation_commands(dir, row.episode_id))]
+    with r:
+        return _check_episode(r, row, cfg or QualityConfig(), dir)
 
 
 def format_flags(flags: list[Flag]) -> str:

@@ -14,8 +14,9 @@ from pathlib import Path
 import numpy as np
 
 
-class _Capturing:
-    """A predictor that keeps the last (img_a, img_b) it was called with."""
+class CapturingPredictor:
+    """A predictor that keeps the last (img_a, img_b) it was called with ((H, W, 3) uint8
+    copies), so a recording shows the images each prediction was made from."""
 
     def __init__(self, inner):
         self.inner = inner
@@ -27,6 +28,33 @@ class _Capturing:
 
     def __getattr__(self, name):          # camera, reseed, ... of the wrapped predictor
         return getattr(self.inner, name)
+
+
+_Capturing = CapturingPredictor     # the old private name
+
+
+def save_rollout_rrd(out_rrd: str | Path, ticks: list, views: list | None, *, goal, symmetry: int, object_name: str,
+                     socket=None, success: bool, summary: dict | None = None, trial: int = 0) -> str:
+    """One rollout (e.g. the studio's last insertion) into its own ``.rrd``, logged exactly as
+    `studio eval --rrd` logs a trial (data.rerun_export.log_trial). Written to a temporary
+    file and renamed into place: nothing is left at ``out_rrd`` on error.
+
+    Args:
+        ticks: per controller iteration a mapping with the fields of `policy.rollout.Tick`
+            (``dataclasses.asdict``): Δp m / rad in the TCP yaw frame, poses m / rad world.
+        views: per tick the (img_a, img_b) pair, (H, W, 3) uint8 RGB, or None (no images).
+        goal: (4,) true goal TCP pose; socket: (4,) socket pose (x, y, z_top, yaw), world.
+    Returns the trial's entity path (``trials/<trial:03d>_<object>``).
+    """
+    from data.rerun_export import record_trials
+
+    if not ticks:
+        raise ValueError("a rollout with no controller iteration has nothing to record")
+    tr = {"trial": trial, "ticks": ticks, "goal": np.asarray(goal, dtype=np.float64), "symmetry": int(symmetry),
+          "object_name": object_name, "images": views, "success": bool(success), "summary": summary,
+          "socket": None if socket is None else np.asarray(socket, dtype=np.float64)}
+    record_trials(out_rrd, [tr])
+    return f"trials/{trial:03d}_{object_name}" if object_name else f"trials/{trial:03d}"
 
 
 class TrialRecorder:
@@ -42,14 +70,14 @@ class TrialRecorder:
 
         self.out = Path(out_rrd)
         self.rec, self._tmp = open_recording(self.out)
-        self._pred: _Capturing | None = None
+        self._pred: CapturingPredictor | None = None
         self._wc = None
         self._ticks: list[dict] = []
         self._images: list = []
         self._n = 0
 
     def wrap(self, predictor):
-        self._pred = _Capturing(predictor) if predictor is not None else None
+        self._pred = CapturingPredictor(predictor) if predictor is not None else None
         return self._pred
 
     def workcell(self, cfg, predictor):

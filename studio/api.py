@@ -118,6 +118,10 @@ class PolicyReq(_Req):
     checkpoint: Name
 
 
+class RunRrdReq(_Req):
+    name: Name | None = Field(None, description="file name without .rrd; default <object>-seed<seed>-<time>")
+
+
 class TagReq(_Req):
     add: Annotated[list[Tag], Field(max_length=16)] = []
     remove: Annotated[list[Tag], Field(max_length=16)] = []
@@ -499,6 +503,22 @@ def _run(app: StudioApp, call) -> APIRouter:
     def run_stop() -> dict:
         return call("run_stop")
 
+    @r.post("/api/run/rrd", responses=errors(400, 409, 422))
+    def run_rrd(req: RunRrdReq) -> dict:
+        """Save the last (ended) insertion as a rerun recording DATA_DIR/rollouts/NAME.rrd, with
+        the entities of `studio eval --rrd` (views, TCP / goal transforms, Δp, phase, samples)."""
+        return call("save_to_rerun", name=req.name)
+
+    @r.get("/api/run/rrd/{name}", response_class=Response,
+           responses={200: {"content": {"application/octet-stream": {}}}, **errors(404, 422)})
+    def run_rrd_file(name: DatasetName):
+        """A saved rollout recording (open it with `rerun FILE.rrd`)."""
+        from studio.rollout_live import rrd_path
+
+        p = rrd_path(app, name)
+        return Response(p.read_bytes(), media_type="application/octet-stream",
+                        headers={"Content-Disposition": f'attachment; filename="{p.name}"'})
+
     @r.get("/api/run")
     def run_state() -> dict:
         """The current / last insertion: status (idle|running|success|failure|aborted|error) and summary."""
@@ -528,6 +548,19 @@ def _datasets(app: StudioApp, call) -> APIRouter:
     @r.get("/api/datasets/{name}/episodes", responses=errors(404, 422))
     def episodes(name: DatasetName, include_deleted: bool = False) -> list[dict]:
         return call("ds_episodes", dataset=name, include_deleted=include_deleted)
+
+    @r.get("/api/datasets/{name}/browse", responses=errors(400, 404, 422))
+    def browse(name: DatasetName, tag: Annotated[str | None, Query(max_length=64)] = None,
+               flag: Annotated[str | None, Query(max_length=64)] = None,
+               outcome: Annotated[str | None, Query(max_length=64)] = None,
+               kind: Annotated[str | None, Query(max_length=64)] = None,
+               offset: Annotated[int, Query(ge=0, le=10**9)] = 0, limit: Annotated[int, Query(ge=1, le=200)] = 24,
+               thumbs: bool = False) -> dict:
+        """One page of live episodes for a many-episode view: tags, success label, quality flags
+        (those of `studio dataset check`, computed in the background: `quality.pending`) and a
+        thumbnail frame; filter by tag, flag (a check name, any, none), outcome, kind."""
+        return call("browse_dataset", dataset=name, tag=tag, flag=flag, outcome=outcome, kind=kind,
+                    offset=offset, limit=limit, thumbs=thumbs)
 
     @r.get("/api/datasets/{name}/episodes/{episode}/frames/{index}", responses=errors(400, 404, 422))
     def frame(name: DatasetName, episode: EpisodeId, index: Index) -> dict:

@@ -31,7 +31,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from studio import ops_dataset
+from studio import ops_dataset, rollout_live
 from studio.errors import BadRequest, Conflict, NotFound, StudioError
 from studio.store import Store
 from studio.validate import check_name, finite
@@ -125,6 +125,7 @@ class StudioApp:
         self.rec: dict = {"active": False}
         self.relabel_undo: dict[str, list] = {}   # dataset -> [(episode id, previous override | None)]
         self.rollout = None
+        self.last_rollout = None         # the ended LiveRollout (its views), for "save to rerun"
         self.run: dict = {"status": "idle", "ticks": []}
         self._abort = False
         self.policy: dict = {"name": None, "state": "none", "error": None}
@@ -478,6 +479,8 @@ class StudioApp:
         op("rec_stop", self._op_rec_stop, live_ok=True)
         op("insert", self._op_insert, rec_ok=False, what="start an insertion")
         op("run_stop", self._op_run_stop, stop=True)
+        op("save_to_rerun", lambda **kw: rollout_live.save_run_rrd(self, **kw), mutating=False, live_ok=True,
+           what="save the insertion to rerun")
         op("snapshot_scene", self._op_snapshot_scene, mutating=False, live_ok=True)
         op("policy_ready", self._op_policy_ready, mutating=False, live_ok=True)
         op("load_policy", self._op_load_policy, mutating=False, live_ok=True)
@@ -833,7 +836,7 @@ class StudioApp:
             self.run["status"] = status
             self.run["summary"] = ro.summary()
             self.run["finished"] = time.time()
-            self.rollout = None
+            self.last_rollout, self.rollout = ro, None
             self.mode = "idle"
             self.wc.p_cmd = self.wc.tcp_pose()
             self.wc.divergences.clear()

@@ -8,11 +8,15 @@ relabel against the current goal only writes a goal override into the index.
 """
 from __future__ import annotations
 
+import logging
+import threading
 from contextlib import contextmanager
 
 import numpy as np
 
 from studio.errors import BadRequest, Conflict, NotFound
+
+log = logging.getLogger(__name__)
 
 
 @contextmanager
@@ -252,6 +256,171 @@ def ds_outcome(app, dataset: str, outcome: str | None, episode: str | None = Non
         return _row_dict(idx.get(episode))
 
 
+# ------------------------------------------------------------------- browsing many episodes
+#: ds_browse's page size bounds and the flag filters beyond the check names
+MAX_PAGE = 200
+FLAG_FILTERS = ("any", "none")
+
+
+class _Quality:
+    """Quality flags (data.quality.check_episode) and a thumbnail per episode, computed off
+    the sim thread (they read and decode every frame: seconds for hundreds of episodes) and
+    cached per dataset directory, keyed by the file's size, mtime and the effective goal (an
+    edit or a relabel checks the episode again). One checker thread per dataset at a time;
+    it gets plain rows and never touches the index or the studio's state."""
+
+    def __init__(self):
+        self._lock = threading.Lock()
+        self._cache: dict[str, dict[str, tuple]] = {}       # root -> episode id -> (key, flags, thumb)
+        self._busy: set[str] = set()
+
+    @staticmethod
+    def key(row) -> tuple:
+        try:
+            st = row.path.stat()
+        except OSError:
+            return (row.relpath, None)
+        return (row.relpath, st.st_size, st.st_mtime_ns, tuple(round(float(x), 9) for x in row.p_goal))
+
+    def get(self, root, rows) -> tuple[dict[str, tuple], int]:
+        """({episode id: (flags, thumb)} of the rows checked as they are now, number pending);
+        starts a checker for the pending ones."""
+        root = str(root)
+        keys = {r.episode_id: self.key(r) for r in rows}
+        with self._lock:
+            c = self._cache.setdefault(root, {})
+            done = {e: v[1:] for e, v in c.items() if keys.get(e) == v[0]}
+            todo = [r for r in rows if r.episode_id not in done]
+            start = bool(todo) and root not in self._busy
+            if start:
+                self._busy.add(root)
+        if start:
+            threading.Thread(target=self._check, args=(root, todo, keys), name="studio-ds-quality",
+                             daemon=True).start()
+        return done, len(todo)
+
+    def _check(self, root: str, rows, keys) -> None:
+        from data.episode import EpisodeReader
+        from data.quality import check_episode
+
+        try:
+            for row in rows:
+                flags = [f.to_dict() for f in check_episode(row, root)]
+                thumb = None
+                try:
+                    with EpisodeReader(row.path, p_goal=row.p_goal) as r:
+                        if len(r):
+                            k = len(r) // 2
+                            thumb = (k, r.jpeg(k, 0))
+                except (ValueError, OSError):
+                    pass
+                if not row.path.exists():         # deleted while checking: not a verdict on the file
+                    continue
+                with self._lock:
+                    self._cache.setdefault(root, {})[row.episode_id] = (keys[row.episode_id], flags, thumb)
+        except Exception:
+            log.exception("quality check of %s failed", root)
+        finally:
+            with self._lock:
+                self._busy.discard(root)
+
+
+QUALITY = _Quality()
+
+
+def _opt_str(v, what: str, allowed=None):
+    if v is None or v == "":
+        return None
+    if not isinstance(v, str) or len(v) > 64:
+        raise BadRequest(f"{what} must be a short string")
+    if allowed is not None and v not in allowed:
+        raise BadRequest(f"{what} must be one of {', '.join(allowed)}; got {v!r}")
+    return v
+
+
+def ds_browse(app, dataset: str, tag: str | None = None, flag: str | None = None, outcome: str | None = None,
+              kind: str | None = None, offset: int = 0, limit: int = 24, thumbs: bool = False) -> dict:
+    """One page of a dataset's live episodes for a many-episode view, filtered, with their
+    tags, success label, quality flags (`studio dataset check`'s, computed in the background:
+    ``quality.pending`` counts those not checked yet, whose ``flags`` are None;
+    ``quality.flagged`` those with at least one flag) and a
+    thumbnail (the middle frame of wrist_a: its index, and with thumbs=True its JPEG as
+    base64; the REST route of that frame is ``thumbnail.url``).
+
+    tag: episodes carrying it; flag: a check name (data.quality.CHECKS, or "unreadable"),
+    "any" (some flag) or "none" (checked, no flag); outcome: success | failure | unlabelled;
+    kind: sweep | wiggle | rollout. offset / limit: the page (limit <= MAX_PAGE). Counts of
+    tags, flags and labels are over the whole dataset, for the filter choices."""
+    import base64
+
+    from data.episode import OUTCOMES
+    from data.index import UNLABELLED
+    from data.quality import CHECKS
+
+    tag = _opt_str(tag, "tag")
+    flag = _opt_str(flag, "flag", (*CHECKS, "unreadable", *FLAG_FILTERS))
+    outcome = _opt_str(outcome, "outcome", (*OUTCOMES, UNLABELLED))
+    kind = _opt_str(kind, "kind")
+    for v, what, hi in ((offset, "offset", 10**9), (limit, "limit", MAX_PAGE)):
+        if isinstance(v, bool) or not isinstance(v, int) or not (0 if what == "offset" else 1) <= v <= hi:
+            raise BadRequest(f"{what} must be an integer in [{0 if what == 'offset' else 1}, {hi}]")
+    if not isinstance(thumbs, bool):
+        raise BadRequest("thumbs must be true or false")
+    with _index(app, dataset) as idx:
+        root = idx.root
+        rows = idx.episodes()
+    quality, pending = QUALITY.get(root, rows)
+    tags: dict[str, int] = {}
+    flags: dict[str, int] = {}
+    outcomes: dict[str, int] = {}
+    n_flagged = 0
+    for r in rows:
+        for t in r.tags:
+            tags[t] = tags.get(t, 0) + 1
+        o = r.outcome or UNLABELLED
+        outcomes[o] = outcomes.get(o, 0) + 1
+        checks = {f["check"] for f in (quality.get(r.episode_id, (None,))[0] or [])}
+        n_flagged += bool(checks)
+        for c in checks:
+            flags[c] = flags.get(c, 0) + 1
+
+    def keep(r) -> bool:
+        if tag is not None and tag not in r.tags:
+            return False
+        if outcome is not None and (r.outcome or UNLABELLED) != outcome:
+            return False
+        if kind is not None and r.kind != kind:
+            return False
+        if flag is not None:
+            q = quality.get(r.episode_id)
+            if q is None:                   # not checked yet: cannot say it matches
+                return False
+            checks = {f["check"] for f in q[0]}
+            return not checks if flag == "none" else bool(checks) if flag == "any" else flag in checks
+        return True
+
+    hits = [r for r in rows if keep(r)]
+    page = []
+    for r in hits[offset:offset + limit]:
+        e = _row_dict(r)
+        q = quality.get(r.episode_id)
+        e["flags"] = None if q is None else [
+            {"check": f["check"], "frames": f["frames"], "n_frames": len(f["frames"]), "detail": f["detail"],
+             "commands": f["commands"]} for f in q[0]]
+        th = None if q is None else q[1]
+        if th is not None:
+            e["thumbnail"] = {"index": th[0], "cam": 0,
+                              "url": f"/api/datasets/{dataset}/episodes/{r.episode_id}/frames/{th[0]}/0.jpg"}
+            if thumbs:
+                e["thumbnail"]["jpeg_b64"] = base64.b64encode(th[1]).decode()
+        else:
+            e["thumbnail"] = None
+        page.append(e)
+    return {"dataset": dataset, "total": len(rows), "matching": len(hits), "offset": offset, "limit": limit,
+            "episodes": page, "tags": dict(sorted(tags.items())), "flags": dict(sorted(flags.items())),
+            "outcomes": outcomes, "quality": {"checked": len(rows) - pending, "pending": pending, "flagged": n_flagged}}
+
+
 OPS = {"ds_list": ds_list, "ds_episodes": ds_episodes, "ds_frame": ds_frame, "ds_jpeg": ds_jpeg,
        "ds_tag": ds_tag, "ds_delete": ds_delete, "ds_undo": ds_undo, "ds_relabel": ds_relabel,
-       "ds_relabel_undo": ds_relabel_undo, "ds_outcome": ds_outcome}
+       "ds_relabel_undo": ds_relabel_undo, "ds_outcome": ds_outcome, "browse_dataset": ds_browse}

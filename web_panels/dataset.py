@@ -1,12 +1,20 @@
-"""Dataset panel: episodes with counts and tags; scrub frames (both images + labels); tag
-good / bad; delete with undo; relabel against the current goal with undo (a goal override
-in the index: Δp is derived from stored poses when read, so nothing is recollected).
+"""Dataset panel: many episodes at once — a paged grid of cards (thumbnail, id, kind,
+samples, tags, success label, quality flags), filtered by tag, flag and label — then the
+selected episode: scrub frames (both images + labels); tag good / bad; delete with undo;
+relabel against the current goal with undo (a goal override in the index: Δp is derived
+from stored poses when read, so nothing is recollected).
+
+The grid is one page of the `browse_dataset` command (studio.ops_dataset.ds_browse, also
+GET /api/datasets/{name}/browse): the flags are `studio dataset check`'s, computed in the
+background (cards say "checking…" until then, and the page refreshes every 2 s meanwhile);
+the Episode selector lists the page's episodes, so paging and filtering choose what to scrub.
 
 Relabelling is refused for episodes recorded at another socket placement unless the
 override box is ticked (then the answer warns). The list refreshes by itself when a
 recording or a job finishes, and every 15 s."""
 from __future__ import annotations
 
+import html
 import time
 
 import numpy as np
@@ -15,6 +23,10 @@ from web_panels.base import Panel, upscale
 
 BLANK = np.full((192, 192, 3), 30, np.uint8)
 AUTO_REFRESH_S = 15.0
+CHECKING_REFRESH_S = 2.0      # while quality flags are still being computed
+PAGE_SIZES = ("12", "24", "48", "96")
+ALL_TAGS, ALL_FLAGS, ALL_LABELS = "all tags", "all episodes", "all labels"
+FLAG_TEXT = {"any": "flagged (any check)", "none": "no flags"}
 
 
 class DatasetPanel(Panel):
@@ -23,6 +35,14 @@ class DatasetPanel(Panel):
     def build(self) -> None:
         g = self.gui
         self.ds = g.add_dropdown("Dataset", ["—"])
+        with g.add_folder("Browse episodes", expand_by_default=True):
+            self.f_tag = g.add_dropdown("Tag", [ALL_TAGS])
+            self.f_flag = g.add_dropdown("Flag", [ALL_FLAGS])
+            self.f_label = g.add_dropdown("Label", [ALL_LABELS])
+            self.per_page = g.add_dropdown("Per page", PAGE_SIZES, initial_value="24")
+            self.pager = g.add_button_group("Page", ("Previous page", "Next page"))
+            self.page_md = g.add_markdown("")
+            self.grid = g.add_html("")
         self.ep = g.add_dropdown("Episode", ["—"])
         self.summary = g.add_markdown("")
         self.frame = g.add_slider("Frame", min=0, max=1, step=1, initial_value=0)
@@ -44,9 +64,28 @@ class DatasetPanel(Panel):
         self._select_after: str | None = None      # episode id to select on the next reload
         self._last_key = None
         self._next_auto = 0.0
+        self._offset = 0
+        self._filters: dict[str, dict[str, str | None]] = {"tag": {ALL_TAGS: None}, "flag": {ALL_FLAGS: None},
+                                                           "label": {ALL_LABELS: None}}
+        self._page: dict | None = None            # the last browse answer
+        self._pending = 0                         # episodes whose flags are still being computed
+
+        for box in (self.f_tag, self.f_flag, self.f_label, self.per_page):
+            box.on_update(lambda ev: self._refilter(ev))
+
+        @self.pager.on_click
+        def _(ev):
+            lim = int(self.per_page.value)
+            n = (self._page or {}).get("matching", 0)
+            if ev.target.value == "Next page":
+                if self._offset + lim < n:
+                    self._offset += lim
+            else:
+                self._offset = max(0, self._offset - lim)
+            self.reload(ev, keep_ds=True)
 
         self.refresh_btn.on_click(lambda ev: self.reload(ev))
-        self.ds.on_update(lambda ev: self.reload(ev, keep_ds=True))
+        self.ds.on_update(lambda ev: self._refilter(ev))
         self.ep.on_update(lambda ev: self._select(ev))
         self.frame.on_update(lambda ev: self._show_frame(ev))
 
@@ -116,6 +155,14 @@ class DatasetPanel(Panel):
         out = f" · {e['outcome']}" if e.get("outcome") else ""
         return f"{e['kind']} · {e['samples']} · {tags}{out}{' · relabelled' if e['relabelled'] else ''} · {e['id'][:8]}"
 
+    def _refilter(self, ev) -> None:
+        """A filter, the page size or the dataset changed: back to the first page."""
+        self._offset = 0
+        self.reload(ev, keep_ds=True)
+
+    def _value(self, what: str, box) -> str | None:
+        return self._filters[what].get(box.value)
+
     def reload(self, ev=None, keep_ds: bool = False) -> None:
         def got_list(lst):
             names = [d["name"] for d in lst] or ["—"]
@@ -125,29 +172,111 @@ class DatasetPanel(Panel):
             if self.ds.value not in names:
                 self.ds.value = names[0]
             if self.ds.value != "—":
-                self.ctx.run(ev, "ds_episodes", dataset=self.ds.value, on_ok=got_eps)
+                self.ctx.run(ev, "browse_dataset", dataset=self.ds.value, tag=self._value("tag", self.f_tag),
+                             flag=self._value("flag", self.f_flag), outcome=self._value("label", self.f_label),
+                             offset=self._offset, limit=int(self.per_page.value), thumbs=True, on_ok=got_page)
+            else:
+                self._page = None
+                self.page_md.content = "no datasets yet (record or sweep one)"
+                self.grid.content = ""
 
-        def got_eps(eps):
+        def got_page(pg):
+            if pg["offset"] > 0 and not pg["episodes"] and pg["matching"]:   # the page emptied (deletes)
+                self._offset = max(0, (pg["matching"] - 1) // pg["limit"] * pg["limit"])
+                self.reload(ev, keep_ds=True)
+                return
+            self._page = pg
+            self._pending = pg["quality"]["pending"]
+            self._set_filters(pg)
             want = self._select_after or self._eid()
             self._select_after = None
-            self._episodes = {self._label(e): e for e in eps}
+            self._episodes = {self._label(e): e for e in pg["episodes"]}
             labels = list(self._episodes) or ["—"]
             if tuple(self.ep.options) != tuple(labels):
                 self.ep.options = tuple(labels)
             sel = next((lab for lab, e in self._episodes.items() if e["id"] == want), labels[0])
             self.ep.value = sel
+            self._render_page()
             self._select(ev)
 
         self.ctx.run(ev, "ds_list", on_ok=got_list)
 
+    def _set_filters(self, pg: dict) -> None:
+        """Filter choices with their counts over the whole dataset; the chosen filter stays."""
+        from data.quality import CHECKS
+
+        n = pg["total"]
+        tag = {ALL_TAGS: None, **{f"{t} ({k})": t for t, k in pg["tags"].items()}}
+        fl, q = pg["flags"], pg["quality"]
+        flag = {ALL_FLAGS: None, f"{FLAG_TEXT['any']} ({q['flagged']})": "any",
+                f"{FLAG_TEXT['none']} ({q['checked'] - q['flagged']})": "none",
+                **{f"{c} ({fl[c]})": c for c in (*CHECKS, "unreadable") if fl.get(c)}}
+        lab = {ALL_LABELS: None, **{f"{o} ({k})": o for o, k in pg["outcomes"].items() if k}}
+        for what, box, opts in (("tag", self.f_tag, tag), ("flag", self.f_flag, flag), ("label", self.f_label, lab)):
+            cur = self._filters[what].get(box.value)
+            if cur is not None and cur not in opts.values():
+                opts[f"{cur} (0)"] = cur              # keep a chosen filter that now matches nothing
+            self._filters[what] = opts
+            if tuple(box.options) != tuple(opts):
+                box.options = tuple(opts)
+            want = next(k for k, v in opts.items() if v == cur)
+            if box.value != want:
+                box.value = want
+        lo = pg["offset"] + 1 if pg["episodes"] else 0
+        hi = pg["offset"] + len(pg["episodes"])
+        filt = "" if pg["matching"] == n else f" (filtered from {n})"
+        qtxt = (f"quality flags: checking… {q['checked']}/{n}" if q["pending"] else
+                f"quality: {q['flagged']} of {n} flagged")
+        self.set_if_changed(self.page_md, "content", f"**{lo}–{hi} of {pg['matching']}**{filt} · {qtxt}")
+
+    def _render_page(self) -> None:
+        """The page's cards as HTML (every text escaped: tags are whatever users typed)."""
+        pg = self._page
+        if pg is None:
+            return
+        sel = self._eid()
+        cards = []
+        for e in pg["episodes"]:
+            esc = html.escape
+            th = e.get("thumbnail") or {}
+            img = (f'<img src="data:image/jpeg;base64,{th["jpeg_b64"]}" alt="wrist_a frame {th["index"]}" '
+                   'style="width:100%;aspect-ratio:1;image-rendering:pixelated;display:block">'
+                   if th.get("jpeg_b64") else '<div style="width:100%;aspect-ratio:1;background:#333"></div>')
+            tags = ", ".join(esc(t) for t in e["tags"]) or "—"
+            out = e.get("outcome")
+            lab = (f'<span style="color:{"#2f9e44" if out == "success" else "#e03131"}">{esc(out)}</span>'
+                   if out else '<span style="color:#868e96">unlabelled</span>')
+            if e["flags"] is None:
+                fl = '<span style="color:#868e96">checking…</span>'
+            elif e["flags"]:
+                fl = "".join(f'<span title="{esc(f["detail"])}" style="background:#e03131;color:#fff;border-radius:3px;'
+                             f'padding:0 3px;margin-right:2px">{esc(f["check"])}'
+                             f'{" ×" + str(f["n_frames"]) if f["n_frames"] else ""}</span>' for f in e["flags"])
+            else:
+                fl = '<span style="color:#2f9e44">no flags</span>'
+            border = "2px solid #1c7ed6" if e["id"] == sel else "1px solid #ced4da"
+            cards.append(f'<div class="ds-card" data-id="{esc(e["id"])}" style="border:{border};border-radius:4px;'
+                         f'padding:3px;font-size:11px;line-height:1.3;overflow:hidden">{img}'
+                         f'<div><b>{esc(e["id"][:8])}</b> {esc(e["kind"])} · {e["samples"]}</div>'
+                         f'<div>{tags} · {lab}{" · relabelled" if e["relabelled"] else ""}</div><div>{fl}</div></div>')
+        body = ('<div class="ds-grid" style="display:grid;grid-template-columns:repeat(4,minmax(0,1fr));gap:4px">'
+                + "".join(cards) + "</div>") if cards else "<p>no episode matches the filters</p>"
+        self.set_if_changed(self.grid, "content", body)
+
     def _select(self, ev) -> None:
         e = self._episodes.get(self.ep.value)
+        self._render_page()              # the selected card is outlined
         if e is None:
             self.summary.content = "no episodes"
             return
+        flags = e.get("flags")
+        ftxt = ("flags: checking…" if flags is None else "flags: none" if not flags else "flags: " + "; ".join(
+            f"**{f['check']}** ({f['n_frames'] or 'whole episode'}{' frames' if f['n_frames'] else ''}): {f['detail']}"
+            for f in flags))
         self.summary.content = (f"**{e['object']}** {e['kind']} · **{e['samples']}** samples · {e['duration_s']:.1f} s · "
-                                f"{e['hz']:.0f} Hz  \ntags: {', '.join(e['tags']) or '—'}"
-                                f"{' · **relabelled**' if e['relabelled'] else ''}  \n`{e['file']}`")
+                                f"{e['hz']:.0f} Hz  \ntags: {', '.join(e['tags']) or '—'} · label: "
+                                f"{e.get('outcome') or 'unlabelled'}"
+                                f"{' · **relabelled**' if e['relabelled'] else ''}  \n{ftxt}  \n`{e['file']}`")
         n = max(1, e["samples"] - 1)
         self.frame.max = n
         if self.frame.value > n:
@@ -182,12 +311,13 @@ class DatasetPanel(Panel):
                          on_ok=lambda r: self.reload(ev, keep_ds=True))
 
     def refresh(self, snap: dict) -> None:
-        """Reload by itself when a recording was saved or a job ended, and every 15 s."""
+        """Reload by itself when a recording was saved or a job ended, and every 15 s (every
+        2 s while quality flags are being computed)."""
         rec = snap["recording"]
         jobs = tuple((j.id, j.state) for j in self.ctx.app.jobs.list())
         key = (tuple(rec.get("files", [])), rec.get("active"), jobs)
         now = time.monotonic()
         if key != self._last_key or now >= self._next_auto:
             self._last_key = key
-            self._next_auto = now + AUTO_REFRESH_S
+            self._next_auto = now + (CHECKING_REFRESH_S if self._pending else AUTO_REFRESH_S)
             self.reload(None, keep_ds=True)

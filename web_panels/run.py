@@ -7,7 +7,9 @@ on an arcsinh axis (linear within ±0.5 mm / °, logarithmic beyond), so the sub
 fine phase stays readable next to the first coarse step of several centimetres.
 Phases: 1 coarse alignment, 2 fine vertical, 3 close contact (SPEC §6), one named series
 each. Plots are compact and the options folded, so the four Δp plots and the phase fit a
-1440 x 900 screen.
+1440 x 900 screen. Options holds "Save last run to rerun": the ended insertion as
+DATA_DIR/rollouts/<name>.rrd with the entities of `studio eval --rrd` (command `save_to_rerun`,
+also POST /api/run/rrd).
 """
 from __future__ import annotations
 
@@ -36,6 +38,7 @@ class RunPanel(Panel):
         self.insert = g.add_button("Insert", color="green")
         self.stop = g.add_button("Stop insertion (any client)", color="red")
         self.info = g.add_markdown("")
+        self._saved: dict | None = None       # the answer of the last "save to rerun"
         self._lock = threading.Lock()
         self._reset_data()
         series = lambda: ({"label": "iter"}, {"label": "pred", "stroke": "#e8590c", "width": 2},
@@ -55,6 +58,8 @@ class RunPanel(Panel):
             axes=({"size": 22}, {"size": 62, "label": "phase", "labelSize": 16}), legend={"show": False},
             scales={"x": {"time": False}, "y": {"auto": False, "range": [0.5, 3.5]}})
         with g.add_folder("Options", expand_by_default=False):
+            # In the folder: the four plots and the phase keep their room on a 900-px screen
+            self.save_rrd = g.add_button("Save last run to rerun (.rrd)", disabled=True)
             self.seed = g.add_number("Seed", 0, min=0, max=2**31 - 1, step=1)
             self.random_start = g.add_checkbox("Random start (eval region)", initial_value=True)
             self.speed = g.add_slider("Speed (x real time)", min=0.5, max=10.0, step=0.5, initial_value=2.0)
@@ -69,6 +74,14 @@ class RunPanel(Panel):
         @self.stop.on_click
         def _(ev):
             self.ctx.run(ev, "run_stop")
+
+        @self.save_rrd.on_click
+        def _(ev):
+            def ok(r):
+                self._saved = r
+                self.ctx.notify(ev, f"saved {r['name']}.rrd", f"{r['rrd']} ({r['iterations']} iterations): "
+                                f"open it with `rerun {r['rrd']}`")
+            self.ctx.run(ev, "save_to_rerun", on_ok=ok)
 
         @self.ghosts.on_update
         def _(ev):
@@ -100,6 +113,7 @@ class RunPanel(Panel):
         return (np.asarray(self.it, float), *(np.where(ph == k, ph, np.nan) for k, _, _ in PHASES))
 
     def on_run_start(self, run) -> None:
+        self._saved = None
         with self._lock:
             self._reset_data()
             self._push()
@@ -140,5 +154,8 @@ class RunPanel(Panel):
         if sm:
             md += (f"  \nproximity {sm['proximity_mm']:.1f} mm, final error {sm['final_error_mm']:.1f} mm, "
                    f"{sm['final_yaw_error_deg']:.1f}°, {sm['sim_time_s']:.1f} s sim")
+        if self._saved:
+            md += f"  \nrerun: `{self._saved['rrd']}`"
         self.set_if_changed(self.info, "content", md)
         self.set_if_changed(self.insert, "disabled", st == "running")
+        self.set_if_changed(self.save_rrd, "disabled", st in ("running", "idle") or not run.get("n_ticks"))
