@@ -10,6 +10,14 @@ and moved in place. All of it is driven from the sim thread through the listener
 by its owner; GUI callbacks only submit commands. A UI thread refreshes panel text and
 progress bars from the published snapshot at 4 Hz.
 
+The arm is drawn with the Panda's own visual meshes (`studio.arm_meshes`, when the
+`example-robot-data` package is installed; else the sim's capsules), placed per frame at
+the MuJoCo bodies' poses; the physics and the wrist cameras never see them. Distractor
+slots the scene does not use (parked below the floor by `Workcell.shuffle_distractors`)
+are hidden, not drawn under the grid. During an insertion the gizmo is hidden (teleop is
+refused then anyway) so the diffusion-sample ghosts are not covered by it: the gizmo draws
+without depth test, on top of everything.
+
 Frames: viser's world = MuJoCo's world (z up, metres). The gizmo is a yaw-only frame at
 the TCP target: translate along x / y / z, rotate about z; tilts are snapped away.
 """
@@ -28,6 +36,9 @@ from web_panels.base import upscale
 log = logging.getLogger(__name__)
 
 BLANK = np.full((192, 192, 3), 40, np.uint8)
+#: A distractor slot below this z (m) is parked (unused): `Workcell.shuffle_distractors`
+#: puts unused slots at z = -1 m.
+PARKED_BELOW_Z = -0.5
 
 
 def yaw_wxyz(psi: float) -> tuple[float, float, float, float]:
@@ -82,16 +93,19 @@ class WebView:
     """Owns the viser server; an app listener (hooks run on the sim thread)."""
 
     def __init__(self, app, host: str = "127.0.0.1", port: int = 8080, policy=None,
-                 proxy_secret: str | None = None):
+                 proxy_secret: str | None = None, arm_meshes: bool = True):
         """policy: the `studio.security.OriginPolicy` for the page and its websocket
         (default: loopback names on `port`); proxy_secret: in token mode, the header secret
-        only the token gate in front of this (loopback) port knows."""
+        only the token gate in front of this (loopback) port knows; arm_meshes: draw the
+        Panda's meshes (False, or the package missing: the capsules)."""
         import viser
         from viser import _messages
 
+        from studio.malloc import fix_malloc_thresholds
         from studio.security import OriginPolicy, websocket_guard
 
         self.app = app
+        fix_malloc_thresholds()     # a reconnecting client must not grow the RSS (studio.malloc)
         policy = policy or OriginPolicy.for_bind(host, [port], token_mode=False)
         with _handshake_guard(websocket_guard(policy, proxy_secret)) as installed:
             self.server = viser.ViserServer(host=host, port=port, label="EasyInsert Studio", verbose=False)
@@ -114,6 +128,11 @@ class WebView:
         self._images_seen = 0
         self._gizmo_dragging = False
         self._last_gizmo_sync = 0.0
+        self._distractor_groups: list = []       # (mesh group, its mocap ids) per distractor geometry
+        self._arm: dict = {}                     # MuJoCo body name -> GLB handle
+        self._arm_ids: list[tuple[int, object]] = []
+        if arm_meshes:
+            self._build_arm()
         self._build_overlays()
         self._build_gui()
         app.add_listener(self)
@@ -122,6 +141,17 @@ class WebView:
         self._ui.start()
 
     # ---------------------------------------------------------------- building
+    def _build_arm(self) -> None:
+        """One GLB handle per arm body, made once (the arm is the same for every object)."""
+        from studio.arm_meshes import load_arm_glbs
+
+        glbs = load_arm_glbs()
+        if not glbs:
+            return
+        for body, glb in glbs.items():
+            self._arm[body] = self.server.scene.add_glb(f"/arm/{body}", glb, cast_shadow=True,
+                                                        receive_shadow=False)
+
     def _build_overlays(self) -> None:
         sc = self.server.scene
         self.tcp_frame = sc.add_frame("/overlay/tcp", axes_length=0.04, axes_radius=0.0015)
@@ -179,11 +209,16 @@ class WebView:
                 self._remove_mj(self._mj)
             mj = ViserMujocoScene(self.server, wc.model, 1)
             mj.camera_tracking_enabled = False
-            mj.geom_groups_visible = [True, True, True, True, False, False]   # arm links are group 3
+            # arm capsules are group 3: drawn only when the Panda's meshes are not
+            mj.geom_groups_visible = [True, True, True, not self._arm, False, False]
             mj._sync_visibilities()
             self._mj = mj
+            self._arm_ids = [(int(wc.model.body(name).id), h) for name, h in self._arm.items()]
+            dm = set(int(k) for k in wc.ids.distractor_mocap)
+            self._distractor_groups = [(g, np.asarray(g.mocap_ids)) for g in mj._mesh_groups
+                                       if g.mocap_ids is not None and set(map(int, g.mocap_ids)) <= dm]
             self._build_goal_ghost(wc)
-            mj.update_from_mjdata(wc.data)
+            self._sync_scene(wc)
         self._goal_key = None
         self._sync_gizmo(wc, force=True)
         for p in self.panels.values():
@@ -224,9 +259,25 @@ class WebView:
         Rz = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
         return vtf.SO3.from_matrix(Rz @ self._R_fixed).wxyz
 
+    def _sync_scene(self, wc) -> None:
+        """Move the MuJoCo meshes and the arm to wc's state (inside server.atomic()).
+
+        A distractor geometry is shown only while one of its slots is on the table (a parked
+        slot sits at z = -1 m); its visibility is set before mjviser's update, which skips
+        hidden groups, so a slot coming back is placed in the same message."""
+        d = wc.data
+        for g, mids in self._distractor_groups:
+            placed = bool((d.mocap_pos[mids, 2] > PARKED_BELOW_Z).any())
+            if g.handle.visible != placed:
+                g.handle.visible = placed
+        self._mj.update_from_mjdata(d)
+        for bid, h in self._arm_ids:
+            h.position = d.xpos[bid]
+            h.wxyz = d.xquat[bid]
+
     def on_frame(self, app, wc, images) -> None:
         with self.server.atomic():
-            self._mj.update_from_mjdata(wc.data)
+            self._sync_scene(wc)
             p = wc.tcp_pose()
             self.tcp_frame.position = p[:3]
             self.tcp_frame.wxyz = yaw_wxyz(p[3])
@@ -262,6 +313,8 @@ class WebView:
         self._sync_gizmo(wc, force=True)
 
     def on_run_start(self, app, run) -> None:
+        # the gizmo draws on top of everything: out of the way of the sample ghosts
+        self.gizmo.visible = False
         self.panels["run"].on_run_start(run)
 
     def on_tick(self, app, tick: dict) -> None:
@@ -281,6 +334,8 @@ class WebView:
 
     def on_run_end(self, app, run) -> None:
         self.panels["run"].on_run_end(run)
+        self._sync_gizmo(app.wc, force=True)
+        self.gizmo.visible = True
 
     # -------------------------------------------------------------- UI loop
     def _ui_loop(self) -> None:

@@ -4,6 +4,7 @@ The seed field and the distractor slider show the live scene (whoever changed it
 page, another browser, the API) until the user edits them."""
 from __future__ import annotations
 
+from sim.scene import N_DISTRACTOR_SLOTS
 from web_panels.base import Panel, deg, mm
 
 
@@ -19,7 +20,9 @@ class ScenePanel(Panel):
         self.load = g.add_button("Load object + seed", icon=None)
         self.rand = g.add_button("Randomise (next seed)")
         self.reset = g.add_button("Reset arm")
-        self.ndist = g.add_slider("Distractors", min=0, max=8, step=1, initial_value=5)
+        # the scene's own count from the start (not a fixed 5 until the first refresh)
+        self.ndist = g.add_slider("Distractors", min=0, max=N_DISTRACTOR_SLOTS, step=1,
+                                  initial_value=int(self.ctx.app.snapshot().get("n_distractors") or 0))
         self.shuffle = g.add_button("Place distractors")
         self.info = g.add_markdown("")
         self._edited: set[str] = set()       # fields the user changed since the last scene
