@@ -125,6 +125,87 @@ def _restart(tmp: Path) -> StudioServer:
     return StudioServer(tmp, headless=True).wait()
 
 
+PR_SET_CHILD_SUBREAPER = 36
+
+
+class _Reaper:
+    """This test process as a subreaper (what systemd, `docker run --init` or tini are to a
+    real studio): the orphans of a SIGKILLed server are reparented here instead of to a
+    PID 1 that may never reap them, so the test can see each one exit and reap it.
+    Only the pids it is given are waited for (never -1: that would steal other tests'
+    children)."""
+
+    def __enter__(self):
+        import ctypes
+
+        self._libc = ctypes.CDLL(None, use_errno=True)
+        if self._libc.prctl(PR_SET_CHILD_SUBREAPER, 1, 0, 0, 0) != 0:
+            pytest.skip("prctl(PR_SET_CHILD_SUBREAPER) is not available")
+        self._pids, self._reaped = set(), set()
+        return self
+
+    def reap(self, pids, timeout: float) -> dict[int, tuple[int, float]]:
+        """{pid: (exit code, seconds until it exited)}; waits up to timeout for all."""
+        t0, out = time.monotonic(), {}
+        self._pids |= set(pids)
+        while len(out) < len(pids) and time.monotonic() - t0 < timeout:
+            for k in pids:
+                if k in out:
+                    continue
+                try:
+                    got, status = os.waitpid(k, os.WNOHANG)
+                except ChildProcessError:       # not (yet) reparented to us
+                    continue
+                if got == k:
+                    out[k] = (os.waitstatus_to_exitcode(status), time.monotonic() - t0)
+                    self._reaped.add(k)
+            time.sleep(0.05)
+        return out
+
+    def __exit__(self, *exc):
+        for k in self._pids - self._reaped:      # a failed test leaves nothing running
+            try:
+                os.kill(k, signal.SIGKILL)
+                os.waitpid(k, 0)
+            except (ProcessLookupError, ChildProcessError):
+                pass
+        self._libc.prctl(PR_SET_CHILD_SUBREAPER, 0, 0, 0, 0)
+
+
+@pytest.mark.parametrize("way", ["pdeathsig", "watchdog"])
+def test_sigkill_of_the_server_ends_its_job_child_which_closes_its_episode(tmp_path, way):
+    """After a SIGKILL of `studio serve` its job child notices (the kernel's parent-death
+    signal; with that switched off, the child's getppid() watchdog), closes its episode and
+    exits 0 within the grace; multiprocessing's resource tracker exits too. Nothing runs on,
+    and under a reaping parent nothing stays a zombie."""
+    from studio.jobs.child import CHILD_GRACE_S, NO_PDEATHSIG_ENV
+
+    env = {NO_PDEATHSIG_ENV: "1"} if way == "watchdog" else {}
+    with _Reaper() as reaper:
+        s = StudioServer(tmp_path, headless=True, env=env).wait()
+        try:
+            with _client(s) as c:
+                jid = _start_sweep(c)
+                job_kids = _job_children(s.proc.pid)
+                kids = _children(s.proc.pid)          # with the resource tracker
+                assert job_kids and len(kids) > len(job_kids), kids
+                s.proc.kill()
+                s.proc.wait(10)
+                done = reaper.reap(kids, CHILD_GRACE_S + 5)
+                print(f"{way}: exit code, s after the SIGKILL: {done}")
+        finally:
+            s.stop()
+        assert set(done) == set(kids), f"still running after the server's SIGKILL: {set(kids) - set(done)}"
+        for k in job_kids:
+            code, t = done[k]
+            # 0: it saw the parent go, cancelled itself and returned (not the grace's SIGALRM)
+            assert code == 0 and t < CHILD_GRACE_S, (way, code, t)
+        assert not [k for k in kids if Path(f"/proc/{k}").exists()], "a zombie is left"
+    assert not list((s.data_dir / "datasets").rglob("*.partial")), "the child did not close its episode"
+    rec = json.loads((s.data_dir / "jobs" / jid / "job.json").read_text())
+    assert rec["state"] == "running"          # what the killed server last wrote; a start reads it interrupted
+
+
 def test_sigkill_orphans_nothing_and_the_partial_episode_is_recovered(tmp_path):
     """SIGKILL of the server: its child follows (parent-death signal). SIGKILL of both: the
     open episode stays `.partial`, and the next start recovers it into the dataset."""
@@ -523,3 +604,111 @@ def test_200_websocket_reconnects_leak_nothing(tmp_path):
             assert c.get("/api/health").json()["ok"]
     finally:
         s.stop()
+
+
+# ----------------------------------------------------------------- resume
+def _datasets(c: httpx.Client) -> dict[str, int]:
+    return {d["name"]: d["samples"] for d in c.get("/api/datasets").json()}
+
+
+def _kill_all(s: StudioServer, reaper: _Reaper) -> None:
+    """SIGKILL the job child and the server together (nobody closes the open episode)."""
+    kids = _children(s.proc.pid)
+    for k in _job_children(s.proc.pid):
+        os.kill(k, signal.SIGKILL)
+    s.proc.kill()
+    s.proc.wait(10)
+    reaper.reap(kids, 10)
+
+
+def test_an_interrupted_sweep_resumes_into_the_same_dataset(tmp_path):
+    """Server and child SIGKILLed mid-sweep: after the restart the job is listed as
+    interrupted, its partial episode is recovered (the dataset counts it), and
+    POST /resume collects only what is missing into the same dataset, in the job's own
+    scene (not the one the studio shows now)."""
+    from data.episode import EpisodeReader
+
+    n = 200
+    with _Reaper() as reaper:
+        s = StudioServer(tmp_path, headless=True).wait()
+        try:
+            with _client(s) as c:
+                jid = _start_sweep(c, samples=n)
+                while c.get(f"/api/jobs/{jid}").json()["progress"]["done"] < 40:
+                    time.sleep(0.1)
+                _kill_all(s, reaper)
+        finally:
+            s.stop()
+    assert list((s.data_dir / "datasets" / "rectangle").glob("*.mcap.partial"))
+    s2 = _restart(tmp_path)
+    try:
+        with _client(s2) as c:
+            assert jid in [j["id"] for j in c.get("/api/jobs").json()]
+            j = c.get(f"/api/jobs/{jid}").json()
+            assert j["state"] == "interrupted" and "resume" in j["error"], j
+            before = _datasets(c)["rectangle"]
+            assert 20 < before < n, before                  # the recovered partial counts
+            assert c.post("/api/scene", json={"seed": 7}).status_code == 200   # another scene now
+            r = c.post(f"/api/jobs/{jid}/resume")
+            assert r.status_code == 201, r.text
+            j2 = wait_job(c, r.json()["id"], 120)
+            assert j2["state"] == "succeeded" and j2["resume_of"] == jid, j2
+            assert j2["result"]["resumed_from"] == before and j2["result"]["samples"] == n, j2["result"]
+            assert _datasets(c)["rectangle"] == n
+            # resumed once already; a finished job; an unknown one
+            assert c.post(f"/api/jobs/{jid}/resume").status_code == 409
+            assert c.post(f"/api/jobs/{j2['id']}/resume").status_code == 409
+            assert c.post("/api/jobs/0123456789ab/resume").status_code == 404
+    finally:
+        s2.stop()
+    files = sorted((s.data_dir / "datasets" / "rectangle").glob("*.mcap"))
+    assert len(files) >= 2
+    goals, tags = set(), set()
+    for f in files:
+        with EpisodeReader(f) as r:
+            goals.add(tuple(np.round(r.p_goal_file, 9)))
+            tags.add(tuple(r.meta.tags))
+    assert len(goals) == 1, "the resumed part was collected in another scene"
+    assert tags == {("studio-sweep", f"studio-job-{jid}")}, tags
+
+
+def test_an_interrupted_training_resumes_from_its_last_saved_step(tmp_path):
+    """A training stopped by a SIGKILL of the server saves its state at the cancel its
+    child gives itself; POST /resume continues from that step and the checkpoint lands
+    under the job's name. A kind that cannot resume is refused with a pointer to /rerun."""
+    from tools.studio_server import tiny_checkpoint
+
+    ck = tiny_checkpoint(tmp_path / "tiny.safetensors")
+    steps = 30          # progress is reported every 10 steps; the resumed part runs the rest
+    train = {"datasets": ["rectangle"], "steps": steps, "batch": 4, "width": 8}
+    with _Reaper() as reaper:
+        s = StudioServer(tmp_path, headless=True, checkpoint=ck).wait()
+        try:
+            with _client(s) as c:
+                assert wait_job(c, _start_sweep(c, samples=30), 120)["state"] == "succeeded"
+                jid = c.post("/api/jobs", json={"kind": "train", "params": train}).json()["id"]
+                while c.get(f"/api/jobs/{jid}").json()["progress"]["done"] < 10:
+                    time.sleep(0.1)
+                ev = c.post("/api/jobs", json={"kind": "eval", "params": {"trials": 1, "controller": "oracle"}})
+                kids = _children(s.proc.pid)
+                s.proc.kill()
+                s.proc.wait(10)
+                reaper.reap(kids, 10)
+        finally:
+            s.stop()
+    s2 = StudioServer(tmp_path, headless=True, checkpoint=ck).wait()
+    try:
+        with _client(s2) as c:
+            assert c.get(f"/api/jobs/{jid}").json()["state"] == "interrupted"
+            r = c.post(f"/api/jobs/{ev.json()['id']}/resume")       # queued behind the training
+            assert r.status_code == 409 and "rerun" in r.json()["detail"], r.text
+            r = c.post(f"/api/jobs/{jid}/resume")
+            assert r.status_code == 201, r.text
+            j2 = wait_job(c, r.json()["id"], 180)
+            res = j2["result"]
+            assert j2["state"] == "succeeded" and res["resumed"] and res["checkpoint"] == "rectangle-train", j2
+            assert 10 <= res["start_step"] < steps and res["steps"] == steps, res
+            assert res["steps_run"] == steps - res["start_step"], res
+            assert (s2.data_dir / "checkpoints" / "rectangle-train.safetensors").is_file()
+    finally:
+        s2.stop()

@@ -10,15 +10,25 @@ module-level function of `studio.jobs.tasks`, pickled by reference) and sends
 ``progress`` / ``result`` / ``error`` messages over a queue; cancel is a multiprocessing
 Event the data / policy layers poll between chunks.
 
-The child never outlives the server: it asks the kernel for SIGTERM when its parent dies
-(``prctl(PR_SET_PDEATHSIG)``, also after a SIGKILL of the server), and on SIGTERM it sets
-its own cancel (the task closes its files at the next chunk) and exits hard after
-`CHILD_GRACE_S` if that takes longer. SIGINT and SIGHUP from the terminal are ignored: the
-server decides (a Ctrl-C in the terminal reaches the whole process group).
+The child never outlives the server. Two independent ways tell it that its parent died
+(also after a SIGKILL of the server): the kernel sends SIGTERM (``prctl(PR_SET_PDEATHSIG)``,
+Linux; it fires when the *thread* that started the child ends, the job worker thread here)
+and a watchdog thread polls ``getppid()`` every `PARENT_POLL_S` (any POSIX system, and
+independent of the main thread being busy). Either sets the child's own cancel (the task
+closes its files at the next chunk) and arms ``alarm(CHILD_GRACE_S)`` with SIGALRM left at
+its default action, so the kernel ends the process after the grace even if the task never
+returns to the interpreter. SIGINT and SIGHUP from the terminal are ignored: the server
+decides (a Ctrl-C in the terminal reaches the whole process group).
+
+A child that exits after its parent died is reparented to the nearest subreaper or PID 1;
+if that never reaps (some container inits), an exited child stays a process-table entry
+(a zombie: no memory, no files) until the container ends. docs/RELIABILITY.md says what to
+run the studio under.
 """
 from __future__ import annotations
 
 import ctypes
+import math
 import multiprocessing as mp
 import os
 import queue
@@ -32,6 +42,8 @@ SHUTDOWN_GRACE_S = 2.0         # the server is stopping: this long to close file
 CHILD_GRACE_S = 5.0            # parent gone (SIGTERM): this long to close files, then exit
 JOB_NICE = 15                  # the live sim (nice 0) wins the CPU whenever it wants it
 PR_SET_PDEATHSIG = 1
+PARENT_POLL_S = 0.5           # the watchdog's look at getppid()
+NO_PDEATHSIG_ENV = "STUDIO_JOB_NO_PDEATHSIG"
 
 
 class JobProcessError(RuntimeError):
@@ -39,23 +51,34 @@ class JobProcessError(RuntimeError):
 
 
 def _die_with_parent(parent_pid: int, cancel) -> None:
-    """SIGTERM when the parent dies; SIGTERM sets cancel and arms a hard exit."""
-    def on_term(signum, frame):
-        cancel.set()
-        t = threading.Timer(CHILD_GRACE_S, lambda: os._exit(128 + signal.SIGTERM))
-        t.daemon = True
-        t.start()
+    """Parent gone (SIGTERM from the kernel, or the watchdog sees a new parent pid): set
+    cancel, and let the kernel end the process CHILD_GRACE_S later (SIGALRM at its default
+    action: it works whatever the task is doing, no Python code has to run for it)."""
+    armed = threading.Lock()
 
-    signal.signal(signal.SIGTERM, on_term)
+    def parent_gone() -> None:
+        if not armed.acquire(blocking=False):
+            return                         # already armed (the signal and the watchdog both saw it)
+        cancel.set()
+        signal.alarm(int(math.ceil(CHILD_GRACE_S)))   # any thread may set the process's alarm
+
+    def watch() -> None:
+        while os.getppid() == parent_pid:
+            time.sleep(PARENT_POLL_S)
+        parent_gone()
+
+    signal.signal(signal.SIGALRM, signal.SIG_DFL)
+    signal.signal(signal.SIGTERM, lambda signum, frame: parent_gone())
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGHUP, signal.SIG_IGN)
-    try:
-        libc = ctypes.CDLL(None, use_errno=True)
-        libc.prctl(PR_SET_PDEATHSIG, int(signal.SIGTERM), 0, 0, 0)
-    except (OSError, AttributeError):   # not Linux: the parent's shutdown still kills it
-        pass
-    if os.getppid() != parent_pid:     # the parent died before prctl took effect
-        on_term(signal.SIGTERM, None)
+    if os.environ.get(NO_PDEATHSIG_ENV) != "1":    # a test switches it off to check the watchdog alone
+        try:
+            libc = ctypes.CDLL(None, use_errno=True)
+            libc.prctl(PR_SET_PDEATHSIG, int(signal.SIGTERM), 0, 0, 0)
+        except (OSError, AttributeError):   # not Linux: the watchdog still sees the parent go
+            pass
+    # started before the check below: a parent that died before prctl took effect is seen too
+    threading.Thread(target=watch, name="studio-job-parent-watch", daemon=True).start()
 
 
 def _child(task, payload: dict, q, cancel, parent_pid: int) -> None:
