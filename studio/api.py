@@ -36,7 +36,7 @@ from starlette.exceptions import HTTPException
 from policy.rollout import CONTROLLERS
 from studio.app import DEFAULT_LIMITS, MAX_TELEOP_SPEED, StudioApp
 from studio.errors import StudioError
-from studio.jobs import KINDS, STATES, rerun_job, submit_job
+from studio.jobs import KINDS, STATES, rerun_job, resume_job, submit_job
 from studio.security import OriginPolicy
 
 MAX_BODY_BYTES = 1 << 20      # 1 MiB: the largest body is an object file (<= 200 kB of TOML)
@@ -440,6 +440,14 @@ def _jobs(app: StudioApp) -> APIRouter:
         """A new job with the kind and params this (ended) job was asked with, resolved
         against the studio now (e.g. after it was interrupted by a stop)."""
         return _answer(rerun_job(app, job_id))
+
+    @r.post("/api/jobs/{job_id}/resume", status_code=201, responses=errors(404, 409, 429))
+    def resume(job_id: JobId) -> dict:
+        """A new job that continues this interrupted or cancelled one where it stopped, with
+        the payload it ran with: a sweep collects only the samples its episodes lack, into
+        the same dataset; a training continues from its last saved step. 409 for other kinds
+        (re-run them) or states."""
+        return _answer(resume_job(app, job_id))
 
     @r.get("/api/jobs/{job_id}/events",
            responses={200: {"content": {"text/event-stream": {}}, "description": "server-sent events"},

@@ -2,7 +2,7 @@
 
 - `manager`: `JobManager` — ids, states, progress, cancel, events, one worker thread, and
   a ``job.json`` per job on disk (a job outlives the server; after a stop it reads
-  ``interrupted`` and can be re-run).
+  ``interrupted`` and can be re-run, or resumed where its work is kept in pieces).
 - `specs`: the one registry of job kinds, ``JOB_KINDS`` (kind -> typed params whose
   defaults come from the owning config dataclasses -> the task), and `submit_job`, the
   entry point of the API, the panels and the CLI.
@@ -14,7 +14,7 @@ from __future__ import annotations
 
 from studio.jobs.manager import ACTIVE, STATES, TERMINAL, Job, JobContext, JobManager
 
-_SPECS = ("JOB_KINDS", "KINDS", "JobKind", "parse_params", "prepare", "rerun_job", "submit_job")
+_SPECS = ("JOB_KINDS", "KINDS", "JobKind", "parse_params", "prepare", "rerun_job", "resume_job", "submit_job")
 
 
 def __getattr__(name):
@@ -27,4 +27,4 @@ def __getattr__(name):
     raise AttributeError(f"module 'studio.jobs' has no attribute {name!r}")
 
 __all__ = ["ACTIVE", "JOB_KINDS", "KINDS", "STATES", "TERMINAL", "Job", "JobContext", "JobKind", "JobManager",
-           "parse_params", "prepare", "rerun_job", "submit_job"]
+           "parse_params", "prepare", "rerun_job", "resume_job", "submit_job"]

@@ -10,7 +10,9 @@ Every job is recorded in ``DIR/<id>/job.json`` (written atomically at each state
 and every few seconds of progress), so a job outlives the server: one that was queued or
 running when the server stopped, however it stopped (SIGTERM, SIGKILL, a crash), reads
 ``interrupted`` after the next start and can be re-run with the parameters it was asked
-for (`JobManager.request_of`). Cancelling sets the job's event, which the work polls
+for (`JobManager.request_of`), or resumed where its work is kept in pieces (a sweep goes on
+into the same dataset, a training from its last saved step: `studio.jobs.specs.resume_job`;
+``resume_of`` links the two). Cancelling sets the job's event, which the work polls
 between chunks; what was produced so far is kept. `shutdown()` interrupts the running job
 (its child process gets a short grace, then is killed) and the queued ones.
 """
@@ -40,6 +42,11 @@ JOB_FILE = "job.json"
 SAVE_PROGRESS_EVERY_S = 2.0
 
 
+def _again(job_id: str) -> str:
+    return (f"resume it (POST /api/jobs/{job_id}/resume: a sweep or a training goes on where it stopped) "
+            f"or re-run it (POST /api/jobs/{job_id}/rerun)")
+
+
 @dataclass
 class Job:
     id: str
@@ -58,6 +65,7 @@ class Job:
     run: Callable | None = field(default=None, repr=False)
     request: dict = field(default_factory=dict)      # the params as asked (for a re-run)
     rerun_of: str | None = None
+    resume_of: str | None = None                     # the interrupted job this one continues
     dir: Path | None = None                          # DIR/<id>: job.json and the job's own files
     # set by shutdown(): the server is stopping; the job ends as 'interrupted', its child
     # process is killed after a short grace
@@ -69,7 +77,8 @@ class Job:
                 "created": self.created, "started": self.started, "finished": self.finished,
                 "wall_s": round((self.finished or time.time()) - self.started, 3) if self.started else None,
                 "progress": dict(self.progress), "result": self.result, "error": self.error,
-                "events": len(self.events) or self._n_events, "rerun_of": self.rerun_of}
+                "events": len(self.events) or self._n_events, "rerun_of": self.rerun_of,
+                "resume_of": self.resume_of}
 
 
 class JobContext:
@@ -135,7 +144,8 @@ class JobManager:
         return uuid.uuid4().hex[:12]
 
     def submit(self, kind: str, params: dict, run: Callable[[JobContext], Any], *,
-               request: dict | None = None, job_id: str | None = None, rerun_of: str | None = None) -> Job:
+               request: dict | None = None, job_id: str | None = None, rerun_of: str | None = None,
+               resume_of: str | None = None) -> Job:
         """Queue run(ctx) -> result as a job. Conflict (429) when too many are waiting.
         request: the params as the client sent them (kept for a re-run)."""
         with self._cv:
@@ -145,7 +155,7 @@ class JobManager:
                 raise Conflict(f"{len(self._pending)} jobs are already waiting; cancel some first", 429)
             jid = job_id or self.new_id()
             job = Job(id=jid, kind=kind, params=params, run=run, request=dict(request or {}), rerun_of=rerun_of,
-                      dir=None if self._dir is None else self._dir / jid)
+                      resume_of=resume_of, dir=None if self._dir is None else self._dir / jid)
             self._jobs[job.id] = job
             self._order.append(job.id)
             self._pending.append(job.id)
@@ -232,7 +242,7 @@ class JobManager:
             while self._pending:
                 j = self._jobs[self._pending.popleft()]
                 j.state, j.finished, j.run = "interrupted", time.time(), None
-                j.error = f"the studio stopped before this job ran; re-run it (POST /api/jobs/{j.id}/rerun)"
+                j.error = f"the studio stopped before this job ran; {_again(j.id)}"
                 hit.append(j)
             for j in self._jobs.values():
                 if j.state == "running":
@@ -282,7 +292,8 @@ class JobManager:
                           state=str(d["state"]), created=float(d.get("created") or 0.0),
                           started=d.get("started"), finished=d.get("finished"),
                           progress=dict(d.get("progress") or {}), result=d.get("result"), error=d.get("error"),
-                          request=dict(d.get("request") or {}), rerun_of=d.get("rerun_of"), dir=f.parent,
+                          request=dict(d.get("request") or {}), rerun_of=d.get("rerun_of"),
+                          resume_of=d.get("resume_of"), dir=f.parent,
                           _n_events=int(d.get("events") or 0))
             except (OSError, ValueError, KeyError, TypeError) as e:
                 log.warning("unreadable job record %s: %s", f, e)
@@ -295,7 +306,7 @@ class JobManager:
                 job.state = "interrupted"
                 job.finished = job.finished or time.time()
                 job.error = (f"the studio stopped while this job was {was} (its partial episodes are recovered "
-                             f"at start); re-run it (POST /api/jobs/{job.id}/rerun)")
+                             f"at start); {_again(job.id)}")
                 self._save(job)
             # the final state as the one event of a job from an earlier run (the stream replays it)
             job.events.append({"seq": next(self._seq), "t": round(time.time(), 3), "job": job.id, "type": "state",
@@ -337,7 +348,7 @@ class JobManager:
             if job.stopping.is_set():
                 state = "interrupted"
                 job.error = (job.error + "; " if job.error else "") + \
-                    f"the studio stopped while this job ran; re-run it (POST /api/jobs/{job.id}/rerun)"
+                    f"the studio stopped while this job ran; {_again(job.id)}"
             with self._cv:
                 job.state = state
                 job.finished = time.time()

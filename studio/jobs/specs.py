@@ -13,12 +13,22 @@ Outputs never overwrite a finished artefact unless asked: a checkpoint is writte
 job's folder and moved under its name only when the job succeeded; a default output name
 is the first free one (``<object>-train``, ``<object>-train-2``, ...); an explicit name that
 exists is refused (409) unless ``overwrite: true``.
+
+Resume (`resume_job`, ``POST /api/jobs/{id}/resume``): a job of a kind in `RESUMABLE` that
+ran records the payload it ran with (``payload.json`` in its folder, atomic), so an
+interrupted or cancelled one can go on with exactly that payload, whatever the studio's
+scene is now: a sweep counts the samples its episodes (tagged with the first job's id) hold
+on disk, recovered partials included, and collects only the rest into the same dataset; a
+training continues from the last state it saved in the first job's folder
+(`policy.train`'s resume). Other kinds are re-run (``/rerun``).
 """
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass
 from typing import Annotated, Any, Callable, Literal
 
+import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from data.collect import CollectConfig
@@ -26,6 +36,7 @@ from policy.evaluate import EvalConfig
 from policy.finetune import MAX_ROUNDS, ROLLOUT_SEED_BASE, FinetuneConfig
 from policy.rollout import CONTROLLERS
 from policy.train import TrainConfig
+from sim.files import atomic_write_json
 from studio.errors import BadRequest, Conflict
 import studio.jobs.tasks as tasks
 from studio.validate import NAME_PATTERN, check_name
@@ -296,25 +307,54 @@ def parse_params(kind: str, params) -> _Params:
         raise BadRequest(_describe(kind, e, spec.params)) from None
 
 
+RESUMABLE = ("sweep", "train")
+PAYLOAD_FILE = "payload.json"
+RESUMABLE_STATES = ("interrupted", "cancelled")
+
+
+def _plain(x):
+    """A payload as JSON-native values (the scene snapshot holds numpy arrays)."""
+    if isinstance(x, np.ndarray):
+        return x.tolist()
+    if isinstance(x, np.generic):
+        return x.item()
+    if isinstance(x, dict):
+        return {k: _plain(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_plain(v) for v in x]
+    return x
+
+
+def _runner(app, spec: JobKind, payload: dict, finish, *, fresh: bool):
+    """run(ctx) for `JobManager.submit`: the task in a child process, then finish. A fresh
+    job's outputs go to its own folder and its episodes carry its id as a tag; a resumable
+    kind records the payload it runs with, so that it can be resumed."""
+
+    def run(ctx):
+        from studio.jobs.child import run_in_process
+
+        pl = dict(payload)
+        work = app.store.job_dir(ctx.job.id)
+        if fresh:
+            if "out" in pl:
+                pl["out"] = str(work / "out.safetensors")
+            if "work_dir" in pl:
+                pl["work_dir"] = str(work)
+            pl["job_tag"] = f"studio-job-{ctx.job.id}"
+        if spec.kind in RESUMABLE:
+            atomic_write_json(work / PAYLOAD_FILE, _plain(pl))
+        res = run_in_process(ctx, spec.task, pl)
+        return finish(ctx, pl, res) if finish is not None else res
+
+    return run
+
+
 def prepare(app, kind: str, params) -> tuple[dict, Callable]:
     """Validate and resolve; returns (clean params, run(ctx) for `JobManager.submit`)."""
     spec = JOB_KINDS.get(kind) if isinstance(kind, str) else None
     p = parse_params(kind, params)
     prep = spec.prepare(app, p)
-
-    def run(ctx):
-        from studio.jobs.child import run_in_process
-
-        payload = dict(prep.payload)
-        work = app.store.job_dir(ctx.job.id)
-        if "out" in payload:
-            payload["out"] = str(work / "out.safetensors")
-        if "work_dir" in payload:
-            payload["work_dir"] = str(work)
-        res = run_in_process(ctx, spec.task, payload)
-        return prep.finish(ctx, payload, res) if prep.finish is not None else res
-
-    return prep.params, run     # JSON-native: validated by the params model
+    return prep.params, _runner(app, spec, prep.payload, prep.finish, fresh=True)  # params: JSON-native
 
 
 def submit_job(app, kind: str, params, rerun_of: str | None = None):
@@ -322,6 +362,48 @@ def submit_job(app, kind: str, params, rerun_of: str | None = None):
     Returns the `Job`; 400 / 404 / 409 as `StudioError` before anything is queued."""
     clean, run = prepare(app, kind, params)
     return app.jobs.submit(kind, clean, run, request=dict(params or {}), rerun_of=rerun_of)
+
+
+def resume_job(app, job_id: str):
+    """Queue a job that continues an interrupted or cancelled one where it stopped (same
+    payload: scene snapshot, dataset, staged checkpoint). 409 for a kind that cannot resume
+    (re-run it), a job in another state, or one already resumed; a job that never ran is
+    simply queued again."""
+    job = app.jobs.get(job_id)
+    if job.state not in RESUMABLE_STATES:
+        hint = "; re-run it (POST /api/jobs/{}/rerun)".format(job.id) if job.state in ("failed", "succeeded") else ""
+        raise Conflict(f"job {job.id} is {job.state}; only an interrupted or cancelled job can be resumed{hint}")
+    if job.kind not in RESUMABLE:
+        raise Conflict(f"a {job.kind} job cannot be resumed (only {', '.join(RESUMABLE)}); "
+                       f"re-run it (POST /api/jobs/{job.id}/rerun)")
+    for other in app.jobs.list():
+        if other.resume_of == job.id and other.state not in ("failed", "cancelled", "interrupted"):
+            raise Conflict(f"job {job.id} was already resumed as job {other.id} ({other.state}); "
+                           f"resume that one if it stops")
+    spec = JOB_KINDS[job.kind]
+    rec = (job.dir or app.store.root / "jobs" / job.id) / PAYLOAD_FILE
+    if not rec.is_file():       # queued when the studio stopped: nothing was done, run it afresh
+        kind, request = app.jobs.request_of(job.id)
+        clean, run = prepare(app, kind, request)
+        return app.jobs.submit(kind, clean, run, request=request, resume_of=job.id)
+    try:
+        payload = json.loads(rec.read_text())
+    except (OSError, ValueError) as e:
+        raise Conflict(f"job {job.id}: its record {rec.name} is unreadable ({e}); re-run it") from None
+    payload["resume"] = True
+    params, finish = dict(job.params), None
+    if job.kind == "sweep":
+        app.store.dataset_dir(params["dataset"], create=True)
+    else:   # train: the same staged checkpoint, its name checked again (it may be taken since)
+        out, overwrite = params["out"], bool(params.get("overwrite"))
+        if out in {j.params.get("out") for j in app.jobs.active()}:
+            raise Conflict(f"train.out: a queued or running job already writes checkpoint {out!r}")
+        why = app.store.checkpoint_taken(out)
+        if why and not overwrite:
+            raise Conflict(f"train.out: {why} (since job {job.id} stopped); re-run it with another out")
+        finish = _checkpoint_finish(app, out, overwrite, bool(params.get("load_after")))
+    run = _runner(app, spec, payload, finish, fresh=False)
+    return app.jobs.submit(job.kind, params, run, request=dict(job.request), resume_of=job.id)
 
 
 def rerun_job(app, job_id: str):

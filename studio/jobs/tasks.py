@@ -6,6 +6,10 @@ JSON-able result. Nothing here knows about the studio's live state: the sweep re
 studio's scene from the snapshot in the payload. Checkpoints are written to the staging
 path in the payload (the job's folder); the manager side moves them under their name only
 when the job succeeded (`studio.store.Store.promote_checkpoint`).
+
+A payload with ``resume: true`` continues an earlier job of the same payload
+(`studio.jobs.specs.resume_job`): the sweep collects only what its tagged episodes lack, the
+training continues from the state saved next to the staged checkpoint.
 """
 from __future__ import annotations
 
@@ -51,20 +55,53 @@ def _threads(n: int) -> None:
     torch.set_num_threads(n)
 
 
+def tagged_samples(out_dir, object_name: str, tag: str) -> tuple[int, int]:
+    """(samples, files) in the sweep episodes of `out_dir` whose tags hold `tag` (the
+    episodes of one job and its resumes). Unreadable files count 0."""
+    from data.episode import EpisodeReader
+
+    n = files = 0
+    for f in sorted(Path(out_dir).glob(f"{object_name}_sweep_s*.mcap")):
+        try:
+            with EpisodeReader(f) as r:
+                if tag in r.meta.tags:
+                    n += len(r)
+                    files += 1
+        except (OSError, ValueError):
+            continue
+    return n, files
+
+
 def sweep(payload: dict, progress, cancel) -> dict:
     from data.collect import CollectConfig, collect_sweep
 
     p = payload["params"]
+    tag = payload.get("job_tag")
+    total, seed, before, before_files = p["samples"], p["seed"], 0, 0
+    if payload.get("resume") and tag:
+        from data.episode import recover
+
+        recover(payload["out_dir"])      # what a killed child left (a live writer's file is skipped)
+        before, before_files = tagged_samples(payload["out_dir"], payload["snapshot"]["object"], tag)
+        # new targets, not a replay of the ones already collected (the episodes name this seed)
+        seed = (p["seed"] + before) % 2**31
+    left = total - before
+    if left <= 0:
+        return {"kind": "sweep", "samples": before, "resumed_from": before, "files": [], "dataset": p["dataset"],
+                "cancelled": False, "targets": 0}
     wc, spec, goal = workcell_from_snapshot(payload["snapshot"])
     try:
-        cfg = CollectConfig(hz=p["hz"], shuffle_every=p["shuffle_every"], tags=["studio-sweep"])
-        progress(0, p["samples"], "sweep")
-        res = collect_sweep(wc, payload["out_dir"], p["samples"], goal, seed=p["seed"], cfg=cfg, cancel=cancel,
-                            progress=lambda d, t, info: progress(d, t, "sweep", **info))
+        cfg = CollectConfig(hz=p["hz"], shuffle_every=p["shuffle_every"],
+                            tags=["studio-sweep"] + ([tag] if tag else []))
+        progress(before, total, "sweep")
+        res = collect_sweep(wc, payload["out_dir"], left, goal, seed=seed, cfg=cfg, cancel=cancel,
+                            progress=lambda d, t, info: progress(before + d, total, "sweep", **info))
     finally:
         wc.close()
     res["files"] = [Path(f).name for f in res["files"]]
     res["dataset"] = p["dataset"]
+    if payload.get("resume"):
+        res.update(samples=before + res["samples"], resumed_from=before, files_before=before_files)
     return res
 
 
@@ -80,14 +117,15 @@ def train(payload: dict, progress, cancel) -> dict:
     init = payload["init"]
     pcfg = None if init else PolicyConfig(width=p["width"], image_size=payload["image_size"])
     tcfg = TrainConfig(steps=p["steps"], batch=p["batch"], lr=p["lr"], seed=p["seed"], threads=p["threads"],
-                       show_progress=False, resume=False, ckpt_every=max(50, p["steps"] // 4),
+                       show_progress=False, resume=bool(payload.get("resume")),
+                       ckpt_every=max(50, p["steps"] // 4),
                        val_every=max(p["steps"], 1), warmup=min(100, p["steps"] // 10))
     progress(0, p["steps"], "train")
     s = run_train(tcfg, pcfg, ds, payload["out"], init_ckpt=init, cancel=cancel,
                   progress=lambda step, tot, loss, val: progress(step, tot, "train", loss=round(float(loss), 5)))
     return {"checkpoint": p["out"], "samples": len(ds),
-            **{k: v for k, v in s.items() if k in ("steps", "steps_run", "wall_s", "final_loss", "samples_per_s",
-                                                    "cancelled", "val")}}
+            **{k: v for k, v in s.items() if k in ("steps", "start_step", "steps_run", "wall_s", "final_loss",
+                                                    "samples_per_s", "cancelled", "resumed", "val")}}
 
 
 def finetune(payload: dict, progress, cancel) -> dict:
