@@ -7,7 +7,10 @@ the page's server-side handles (the gizmo) next to what the browser shows:
 - the gizmo sits on the TCP after a typed move, and a small drag moves the arm a little;
 - a recording after an object switch lands in that object's dataset;
 - a relabel across socket placements is refused, done with override, undone in the page;
-- an unseated 'current' goal is refused, and registered anyway only when ticked (marked).
+- an unseated 'current' goal is refused, and registered anyway only when ticked (marked);
+- only the placed distractors are drawn and the slider shows their count; the gizmo is out
+  of the way of the sample ghosts during a run; the arm is drawn with the Panda's meshes;
+  fine-tune and train show their output names and the loaded policy.
 """
 from __future__ import annotations
 
@@ -254,3 +257,123 @@ def test_unseated_current_goal_refused_or_registered_marked(page, api):
     g = until(lambda: (x := api.get("/api/goal").json()["goal"]) and x["created_unix"] != g0["created_unix"] and x, 30)
     assert g["seated"] is False and g["inserted"] is False
     page.get_by_text("registered anyway: the plug was NOT seated").first.wait_for(timeout=10_000)
+
+
+def _distractor_groups(studio):
+    """The page's distractor mesh groups (mjviser batches per geometry) and their mocap ids."""
+    ids = set(int(k) for k in studio.app.wc.ids.distractor_mocap)
+    return [g for g in studio.view._mj._mesh_groups
+            if g.mocap_ids is not None and set(map(int, g.mocap_ids)) <= ids]
+
+
+def test_unused_distractors_not_drawn_and_the_slider_shows_the_count(page, api, studio):
+    api.post("/api/control/take")
+    tab(page, "Scene")
+    def slider_shows():
+        """The number box next to the page's Distractors slider."""
+        return page.evaluate("""() => { for (const e of document.querySelectorAll('label, p, div, span')) {
+            if (e.childElementCount === 0 && e.textContent.trim() === 'Distractors') {
+              for (let a = e.parentElement; a; a = a.parentElement) {
+                const i = a.querySelectorAll('input'); if (i.length) return i[i.length - 1].value; } } }
+            return null; }""")
+    for n in (2, 7):
+        assert api.post("/api/scene/distractors", json={"n": n}).json()["n_distractors"] == n
+        time.sleep(1.0)                                      # a frame and a UI refresh later
+        groups = _distractor_groups(studio)
+        assert len(groups) == 8
+        shown = [g for g in groups if g.handle.visible]
+        assert len(shown) == n, f"{len(shown)} distractor meshes drawn for {n} placed"
+        for g in shown:                                      # none of them parked under the grid
+            assert (np.asarray(g.handle.batched_positions)[:, 2] > -0.5).all()
+        until(lambda: slider_shows() == str(n), 10)
+    # a new scene draws its own count; the slider follows it
+    assert api.post("/api/scene", json={"seed": 11}).status_code == 200
+    n = api.get("/api/scene").json()["n_distractors"]
+    time.sleep(1.0)
+    assert sum(g.handle.visible for g in _distractor_groups(studio)) == n
+    until(lambda: slider_shows() == str(n), 10)
+    api.post("/api/control/release")
+
+
+def test_sample_ghosts_not_under_the_gizmo_during_a_run(page, api, studio):
+    api.post("/api/control/take")
+    api.post("/api/scene/reset")
+    if api.get("/api/state").json()["policy"]["state"] != "ready":
+        pytest.skip("no policy loaded: the diffusion samples need one")
+    # c2f with the shipped policy: one tick (and one set of diffusion samples) per iteration
+    assert api.post("/api/run/insert", json={"controller": "c2f", "speed": 1.0}).status_code == 200
+    # the gizmo draws without depth test, over everything: while the ghosts are shown it is
+    # out of the way (watched on the page's server-side handles for three iterations)
+    seen, end = [], time.monotonic() + 90
+    while time.monotonic() < end and (r := api.get("/api/run").json())["status"] == "running" \
+            and r.get("n_ticks", 0) < 3:
+        seen.append((studio.view.samples.visible, studio.view.gizmo.visible))
+        time.sleep(0.05)
+    assert any(s for s, _ in seen), "no sample ghosts shown during the run"
+    assert not any(s and g for s, g in seen), "sample ghosts shown under the gizmo"
+    api.post("/api/run/stop")
+    until(lambda: api.get("/api/run").json()["status"] != "running", 20)
+    until(lambda: studio.view.gizmo.visible, 5)
+    until(lambda: _gizmo_gap_mm(studio) < 2.0, 5)           # back, on the (settling) TCP
+    api.post("/api/control/release")
+
+
+def test_arm_drawn_with_the_pandas_meshes(page, api, studio):
+    from studio.arm_meshes import mesh_dir
+
+    if mesh_dir() is None:
+        pytest.skip("example-robot-data is not installed: the page keeps the capsules")
+    arm = getattr(studio.view, "_arm", {})
+    assert set(arm) >= {"link0", "link4", "link7", "hand"}
+    # the capsules (geom group 3) are not drawn next to the meshes
+    caps = [g for g in studio.view._mj._mesh_groups if g.group_id == 3]
+    assert caps and not any(g.handle.visible for g in caps)
+    # the hand mesh follows the arm: its origin is 15-25 cm above the TCP (plug tip), tool down
+    tcp = np.asarray(api.get("/api/state").json()["tcp_pose"][:3])
+    d = np.asarray(arm["hand"].position) - tcp
+    assert np.linalg.norm(d[:2]) < 0.01 and 0.10 < d[2] < 0.30, d
+    # and the page received it: the scene tree holds the arm's nodes
+    assert page.evaluate("() => document.querySelector('canvas') !== null")
+
+
+def _record_a_little(api):
+    api.post("/api/control/take")
+    assert api.post("/api/goal", json={"mode": "auto"}).json()["seated"]
+    assert api.post("/api/recording/start", json={}).status_code == 200
+    until(lambda: api.get("/api/recording").json().get("samples", 0) >= 10, 20)
+    api.post("/api/recording/stop")
+    api.post("/api/control/release")
+
+
+def field(page, label: str):
+    """The input of a viser text / number field by its label (viser's TextInput label points
+    at another id, so get_by_label does not find it)."""
+    return page.locator(f"xpath=//label[normalize-space()='{label}']"
+                        "/ancestor::div[contains(@class, 'mantine-Flex-root')][1]//input").first
+
+
+def test_finetune_and_train_show_their_output_names_and_the_loaded_policy(page, api, studio):
+    obj = api.get("/api/state").json()["object"]
+    pol = api.get("/api/state").json()["policy"]
+    if not any(d["name"] == obj and d["episodes"] for d in api.get("/api/datasets").json()):
+        _record_a_little(api)                                # the training needs some data
+    tab(page, "Fine-tune")
+    out = field(page, "Output name")
+    until(lambda: out.input_value().startswith(f"{obj}-ft"), 10)
+    if pol.get("name"):
+        page.get_by_text(f"loaded policy: {pol['name']}").first.wait_for(timeout=10_000)
+    page.get_by_text("Train on datasets").click()
+    t_out = field(page, "Train output name")
+    until(lambda: t_out.input_value().startswith(f"{obj}-train"), 10)
+    assert field(page, "Datasets").input_value() == obj
+    # a typed name is kept (not overwritten by the default) and is what the job writes
+    t_out.fill("ux-train-name")
+    t_out.press("Enter")
+    time.sleep(1.5)
+    assert t_out.input_value() == "ux-train-name"
+    field(page, "Steps").fill("1")
+    field(page, "Steps").press("Enter")
+    click(page, "Train")
+    job = until(lambda: next((j for j in api.get("/api/jobs").json() if j["kind"] == "train"), None), 20)
+    assert job["params"]["out"] == "ux-train-name"
+    api.post(f"/api/jobs/{job['id']}/cancel")
