@@ -2,7 +2,10 @@
 
 Every front end — the browser panels (viser callbacks), the HTTP API and the CLI —
 calls `StudioApp.submit(op, client, **args)`, which puts a `Command` on one queue and
-returns a `concurrent.futures.Future`. Only the sim thread (``studio-sim``) executes
+returns a `concurrent.futures.Future`. The commands themselves live by concern in
+``studio.ops_scene``, ``ops_teleop``, ``ops_record``, ``ops_run`` and ``ops_dataset``
+(each an ``OPS`` table of `studio.command.CommandSpec`); this module is the loop, the
+queue, the one gate every command passes, building the scene and publishing it. Only the sim thread (``studio-sim``) executes
 commands and touches the Workcell; results come back through the futures, errors as
 `studio.errors.StudioError` (4xx). Long work goes to `studio.jobs.JobManager` instead;
 those jobs build their own Workcell from a scene snapshot, so they never block this loop.
@@ -20,29 +23,29 @@ table top z = 0), metres / radians. Δp is in the current TCP yaw frame (SPEC §
 from __future__ import annotations
 
 import logging
-import math
 import queue
 import threading
 import time
 from concurrent.futures import Future
-from dataclasses import dataclass, field
-from pathlib import Path
-from typing import Any, Callable
+from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
-from studio import ops_dataset, rollout_live
+from studio import ops_dataset, ops_record, ops_run, ops_scene, ops_teleop
+from studio.command import Command, CommandSpec, read_only
 from studio.errors import BadRequest, Conflict, NotFound, StudioError
+from studio.ops_scene import goal_dict
+from studio.ops_teleop import DEFAULT_LIMITS, MAX_TELEOP_SPEED
 from studio.store import Store
-from studio.validate import check_name, finite
+
+__all__ = ["DEFAULT_LIMITS", "MAX_TELEOP_SPEED", "Command", "StudioApp", "StudioConfig", "goal_dict"]
 
 log = logging.getLogger(__name__)
 
-#: Teleop workspace (world, m / rad): the TCP target is clamped into this box.
-DEFAULT_LIMITS = {"x": (0.30, 0.78), "y": (-0.32, 0.32), "z": (0.0, 0.40),
-                  "yaw": (-math.radians(150), math.radians(150))}
-MAX_TELEOP_SPEED = 0.15      # m/s, the Workcell's own cap
 CONTROL_IDLE_S = 20.0        # a driver that sent nothing this long loses control
+#: The command tables, one module per concern; dataset commands only touch files.
+OP_MODULES = (ops_scene, ops_teleop, ops_record, ops_run)
 
 
 @dataclass
@@ -57,36 +60,6 @@ class StudioConfig:
     render: bool = True                # render wrist views for listeners (off when headless)
 
 
-@dataclass
-class Command:
-    op: str
-    args: dict
-    client: str
-    future: Future = field(default_factory=Future)
-
-
-@dataclass
-class _Op:
-    fn: Callable
-    mutating: bool       # drives the robot / scene: needs control
-    live_ok: bool        # may run while an insertion runs
-    rec_ok: bool = True  # may run while a recording runs
-    stop: bool = False   # a stop: accepted from every client at any time, never refused
-    what: str = ""       # the action in plain words, for refusals ("change the scene")
-
-
-def goal_dict(g) -> dict | None:
-    """A GoalRecord for the front ends: its fields plus `seated` (the plug was seated when
-    it was registered; the file calls it `inserted`)."""
-    if g is None:
-        return None
-    return {**g.to_dict(), "seated": bool(g.inserted)}
-
-
-class _Abort(Exception):
-    """Raised inside the rollout hook to stop an insertion."""
-
-
 class StudioApp:
     """The studio's state owner. Create, `start()`, then `submit` / `call` commands."""
 
@@ -98,7 +71,7 @@ class StudioApp:
         self.jobs = JobManager(self.store.root / "jobs")     # job.json per job: jobs outlive the server
         self.listeners: list[Any] = []
         self._q: queue.Queue[Command] = queue.Queue()
-        self._ops: dict[str, _Op] = {}
+        self._ops: dict[str, CommandSpec] = {}
         self._register_ops()
         self._thread = threading.Thread(target=self._run, name="studio-sim", daemon=True)
         self._stop = threading.Event()
@@ -127,12 +100,12 @@ class StudioApp:
         self.rollout = None
         self.last_rollout = None         # the ended LiveRollout (its views), for "save to rerun"
         self.run: dict = {"status": "idle", "ticks": []}
-        self._abort = False
+        self.aborting = False            # a stop was asked for the running insertion
         self.policy: dict = {"name": None, "state": "none", "error": None}
-        self._predictor = None
-        # The wrist cameras of the workcell; a loaded policy brings its own (see _op_policy_ready)
+        self.predictor = None            # the loaded policy's predictor | None
+        # The wrist cameras of the workcell; a loaded policy brings its own (see ops_run.policy_ready)
         self.camera: dict = {"image_size": cfg.image_size}
-        self._driver: tuple[str, float] | None = None
+        self.driver: tuple[str, float] | None = None   # (client, last command monotonic s): the lease
         self._next_scene_pub = 0.0
         self._next_cam_pub = 0.0
         self._images = None
@@ -146,7 +119,7 @@ class StudioApp:
             raise RuntimeError("the simulation thread did not start in time")
         if self._start_error is not None:
             raise self._start_error
-        self._start_policy_load(self.cfg.checkpoint, initial=True)
+        ops_run.start_policy_load(self, self.cfg.checkpoint)
         return self
 
     def stop(self) -> None:
@@ -186,7 +159,7 @@ class StudioApp:
         the sim thread and gets on_workcell for the current Workcell first."""
         self.call("attach", listener=listener)
 
-    def _op_attach(self, listener) -> dict:
+    def _op_attach(self, listener) -> dict:   # the `attach` command (add_listener)
         self.listeners.append(listener)
         self._notify(listener, "on_workcell", self.wc)
         return {}
@@ -196,7 +169,7 @@ class StudioApp:
         self.sim_thread_id = threading.get_ident()
         try:
             spec = self._resolve_object_arg(self.cfg.object)
-            self._build(spec, self.cfg.seed)
+            self.build(spec, self.cfg.seed)
         except BaseException as e:      # reported to start()
             self._start_error = e
             self._ready.set()
@@ -205,9 +178,9 @@ class StudioApp:
         dt = self.wc.cfg.ctrl_dt
         next_tick = time.perf_counter()
         while not self._stop.is_set():
-            self._drain(max(0.0, next_tick - time.perf_counter()))
+            self.drain(max(0.0, next_tick - time.perf_counter()))
             if self.rollout is not None:
-                self._rollout_step()
+                ops_run.rollout_step(self)
                 next_tick = time.perf_counter()
                 continue
             now = time.perf_counter()
@@ -219,9 +192,9 @@ class StudioApp:
             if next_tick < now - 0.1:          # fell behind (a long command): do not catch up
                 self.stats["late_ticks"] += 1
                 next_tick = now
-            self._publish()
+            self.publish()
 
-    def _drain(self, timeout: float) -> None:
+    def drain(self, timeout: float) -> None:
         try:
             cmd = self._q.get(timeout=timeout) if timeout > 0 else self._q.get_nowait()
         except queue.Empty:
@@ -243,7 +216,7 @@ class StudioApp:
             args = dict(cmd.args)
             if cmd.op in ("take_control", "release_control"):
                 args["client"] = cmd.client
-            res = op.fn(**args)
+            res = op.fn(self, **args)
         except StudioError as e:
             res, err = None, e
         except TypeError as e:              # wrong/missing arguments from a front end
@@ -261,7 +234,7 @@ class StudioApp:
             cmd.future.set_exception(err)
 
     # ------------------------------------------------------------ the one gate
-    def _gate(self, cmd: Command, op: _Op) -> None:
+    def _gate(self, cmd: Command, op: CommandSpec) -> None:
         """Every command, from every front end and on every drain (the main loop's and the
         insertion hook's), is checked here against the studio's state before it runs:
         stops always pass; nothing that changes the scene, the goal or the arm runs under
@@ -289,9 +262,9 @@ class StudioApp:
     # ------------------------------------------------------------ control lease
     def _claim(self, client: str) -> None:
         now = time.monotonic()
-        d = self._driver
+        d = self.driver
         if d is None or d[0] == client or now - d[1] > CONTROL_IDLE_S:
-            self._driver = (client, now)
+            self.driver = (client, now)
             return
         raise Conflict(f"Another client ({d[0]}) is driving the robot (idle {now - d[1]:.0f} s). "
                        f"Press Take control (Teleop) or POST /api/control/take; control also lapses "
@@ -305,13 +278,13 @@ class StudioApp:
             return self.store.add_object_path(name_or_path)
         return self.store.resolve_object(name_or_path)
 
-    def _build(self, spec, seed: int) -> None:
+    def build(self, spec, seed: int) -> None:
         """A fresh Workcell for (object, seed): randomised scene, arm 8 cm above the hole."""
         from sim.scene import WorkcellConfig
         from sim.workcell import Workcell
 
         if self.recorder is not None:
-            self._rec_stop()
+            ops_record.stop_recording(self)
         wc = Workcell(spec, WorkcellConfig(**self.camera), seed=seed)
         if self.wc is not None:
             # health's sim clock (t_sim_total) never runs back when a new Workcell starts at 0
@@ -319,13 +292,12 @@ class StudioApp:
             self.wc.close()
         self.wc, self.spec, self.scene_seed = wc, spec, int(seed)
         self.scene_info = wc.randomize(np.random.default_rng(seed))
-        self._home()
+        self.home()
         self._load_goal()
-        for ls in self.listeners:
-            self._notify(ls, "on_workcell", self.wc)
+        self.notify_all("on_workcell", self.wc)
         self._refresh_snapshot()
 
-    def _home(self) -> None:
+    def home(self) -> None:
         wc = self.wc
         wc.teleport(wc.goal_true() + np.array([0.0, 0.0, 0.08, 0.0]))
         self.target = None
@@ -353,6 +325,35 @@ class StudioApp:
         except Exception:
             log.exception("listener %s.%s failed", type(ls).__name__, name)
 
+    def notify_all(self, name: str, *args) -> None:
+        """Call listener method `name` on every listener (sim thread)."""
+        for ls in self.listeners:
+            self._notify(ls, name, *args)
+
+    def move_listeners(self) -> None:
+        """The arm moved by other means than the page's gizmo: listeners snap to the TCP."""
+        self.notify_all("on_teleport", self.wc)
+
+    def stop_motion(self) -> None:
+        self.mode = "idle"
+        self.target = None
+
+    def abort_run(self) -> None:
+        """Ask the running insertion to end ('aborted') at its next control tick."""
+        self.aborting = True
+
+    def stopping(self) -> bool:
+        """The studio is shutting down."""
+        return self._stop.is_set()
+
+    def gizmo_dragged(self) -> None:
+        """A target came from a gizmo drag: snap the gizmo back only once it has rested."""
+        self._gizmo_cmd_at, self._gizmo_settled = time.monotonic(), False
+
+    def gizmo_snap_soon(self) -> None:
+        """A target came from elsewhere: snap the gizmo to the TCP now and while the arm moves."""
+        self._gizmo_sync_at = 0.0
+
     # ------------------------------------------------------------------ ticking
     def _tick(self) -> None:
         from sim.workcell import SimulationDiverged
@@ -364,33 +365,21 @@ class StudioApp:
                 n0 = self.recorder.samples
                 self.recorder.step(tgt, max_lin_speed=self.speed)
                 if self.recorder.samples != n0:
-                    self._rec_sample()
+                    ops_record.on_sample(self)
             else:
                 wc.step(tgt, max_lin_speed=self.speed)
         except SimulationDiverged as e:
             log.warning("live sim diverged (%s): homing the arm", e)
             self.stats["divergence_recoveries"] += 1
             wc.divergences.clear()
-            self._home()
+            self.home()
         except OSError as e:           # the disk filled up under a recording: end it, keep the sim alive
             if self.recorder is None:
                 raise
-            self._rec_failed(e)
+            ops_record.on_write_error(self, e)
         self.stats["ticks"] += 1
 
-    def _rec_failed(self, e: OSError) -> None:
-        """A recording that cannot write: stop it with the error in its state; the episode
-        file stays ``.partial`` (`studio dataset recover` / the next start repair it)."""
-        log.error("recording stopped: %s", e)
-        c, self.recorder = self.recorder, None
-        try:
-            c.close()
-        except OSError:
-            pass
-        self.rec = dict(self.rec, active=False, files=[Path(f).name for f in c.files], samples=c.samples,
-                        error=f"recording stopped, the episode could not be written: {e}")
-
-    def _publish(self, force: bool = False) -> None:
+    def publish(self, force: bool = False) -> None:
         self.heartbeat = time.monotonic()      # the loop is alive (read by /api/health's watchdog)
         now = time.perf_counter()
         if not force and now < self._next_scene_pub:
@@ -405,8 +394,7 @@ class StudioApp:
             self._images = images
             self.stats["camera_pubs"] += 1
         self.stats["scene_pubs"] += 1
-        for ls in self.listeners:
-            self._notify(ls, "on_frame", self.wc, images)
+        self.notify_all("on_frame", self.wc, images)
         self._gizmo_follow()
         self._refresh_snapshot()
 
@@ -421,11 +409,11 @@ class StudioApp:
         if self.target_source != "gizmo":
             if now >= self._gizmo_sync_at:
                 self._gizmo_sync_at = now + 0.2
-                self._move_listeners()
+                self.move_listeners()
         elif not self._gizmo_settled and (now - self._gizmo_cmd_at > 3.0 or (
                 now - self._gizmo_cmd_at > 1.0 and np.allclose(self.wc.p_cmd, self.target, atol=1e-6))):
             self._gizmo_settled = True
-            self._move_listeners()
+            self.move_listeners()
 
     def _refresh_snapshot(self) -> None:
         if self.wc is None:
@@ -438,7 +426,7 @@ class StudioApp:
         if self.goal is not None:
             live["delta_p_goal"] = ominus(np.asarray(self.goal.p_goal), p, wc.symmetry).tolist()
         last = self.run["ticks"][-1] if self.run["ticks"] else None
-        d = self._driver
+        d = self.driver
         snap = {
             "object": self.spec.name, "symmetry": wc.symmetry, "seed": self.scene_seed,
             "t_sim": round(float(wc.data.time), 4), "tcp_pose": [round(float(x), 6) for x in p],
@@ -463,399 +451,12 @@ class StudioApp:
 
     # ================================================================== ops
     def _register_ops(self) -> None:
-        def op(name, fn, mutating=True, live_ok=False, rec_ok=True, stop=False, what=""):
-            self._ops[name] = _Op(fn, mutating, live_ok, rec_ok, stop, what)
-
-        op("state", lambda: self.snapshot(), mutating=False, live_ok=True)
-        op("attach", self._op_attach, mutating=False, live_ok=True)
-        op("scene", self._op_scene, rec_ok=False, what="change the scene")
-        op("reset", self._op_reset, rec_ok=False, what="reset the arm")
-        op("distractors", self._op_distractors, rec_ok=False, what="move the distractors")
-        op("goal", self._op_goal, rec_ok=False, what="register a goal")
-        op("teleop_target", self._op_teleop_target, what="move the arm")
-        op("teleop_stop", self._op_teleop_stop, stop=True)
-        op("teleop_settings", self._op_teleop_settings, what="change the teleop settings")
-        op("rec_start", self._op_rec_start, what="start a recording")
-        op("rec_stop", self._op_rec_stop, live_ok=True)
-        op("insert", self._op_insert, rec_ok=False, what="start an insertion")
-        op("run_stop", self._op_run_stop, stop=True)
-        op("save_to_rerun", lambda **kw: rollout_live.save_run_rrd(self, **kw), mutating=False, live_ok=True,
-           what="save the insertion to rerun")
-        op("snapshot_scene", self._op_snapshot_scene, mutating=False, live_ok=True)
-        op("policy_ready", self._op_policy_ready, mutating=False, live_ok=True)
-        op("load_policy", self._op_load_policy, mutating=False, live_ok=True)
-        op("take_control", self._op_take_control, mutating=False, live_ok=True)
-        op("release_control", self._op_release_control, mutating=False, live_ok=True)
+        self._ops["state"] = read_only(lambda app: app.snapshot())
+        self._ops["attach"] = read_only(StudioApp._op_attach)
+        for mod in OP_MODULES:
+            for name, spec in mod.OPS.items():
+                if name in self._ops:
+                    raise RuntimeError(f"command {name!r} is registered twice")
+                self._ops[name] = spec
         for name, fn in ops_dataset.OPS.items():
-            op(name, lambda _fn=fn, **kw: _fn(self, **kw), mutating=False, live_ok=True)
-
-    # -------------------------------------------------------------- scene
-    def _op_scene(self, object: str | None = None, seed: int | None = None,
-                  distractors: int | None = None) -> dict:
-        """Switch object and/or re-randomise the scene with `seed` (None: next seed)."""
-        spec = self.spec if object is None else self._resolve_object_arg_api(object)
-        if seed is None:
-            seed = self.scene_seed + 1 if object is None else self.scene_seed
-        if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed < 2**31:
-            raise BadRequest(f"seed must be an integer in [0, 2^31), got {seed!r}")
-        self._build(spec, seed)
-        if distractors is not None:
-            self._op_distractors(distractors)
-        return self._scene_dict()
-
-    def _resolve_object_arg_api(self, name):
-        return self.store.resolve_object(name)
-
-    def _scene_dict(self) -> dict:
-        wc = self.wc
-        return {"object": self.spec.name, "split": self.spec.split, "symmetry": wc.symmetry,
-                "seed": self.scene_seed, "socket_pose": [float(x) for x in wc.socket_pose],
-                "n_distractors": wc.n_distractors, "clearance_mm": wc.spec.socket.clearance_mm,
-                "depth_mm": wc.spec.socket.depth_mm, "goal": goal_dict(self.goal)}
-
-    def _op_reset(self) -> dict:
-        """Arm back 8 cm above the hole, at rest; the scene stays."""
-        self._home()
-        self._move_listeners()
-        return {"tcp_pose": self.wc.tcp_pose().tolist()}
-
-    def _op_distractors(self, n) -> dict:
-        from sim.scene import N_DISTRACTOR_SLOTS
-
-        if isinstance(n, bool) or not isinstance(n, int) or not 0 <= n <= N_DISTRACTOR_SLOTS:
-            raise BadRequest(f"distractors must be an integer in [0, {N_DISTRACTOR_SLOTS}], got {n!r}")
-        rng = np.random.default_rng([self.scene_seed, int(self.stats["ticks"])])
-        self.wc.shuffle_distractors(rng, n)
-        return {"n_distractors": self.wc.n_distractors}
-
-    def _move_listeners(self) -> None:
-        for ls in self.listeners:
-            self._notify(ls, "on_teleport", self.wc)
-
-    # --------------------------------------------------------------- goal
-    def _op_goal(self, mode: str = "current", seed: int | None = None, force: bool = False) -> dict:
-        """Register p_goal: 'current' = the measured TCP pose now; 'auto' = scripted
-        guided insertion, then the seated pose. Returns the GoalRecord and its error.
-
-        'current' needs the plug seated in the socket (a goal above the hole would label
-        every later frame wrongly); force=True registers it anyway, marked `seated: false`
-        in the answer and (as `inserted: false`) in the goal file, with a warning."""
-        from data.goal import register_auto, register_current
-
-        if not isinstance(force, bool):
-            raise BadRequest("force must be true or false")
-        if mode == "current":
-            g = register_current(self.wc)
-            if not g.inserted and not force:
-                dz = (float(self.wc.tcp_pose()[2]) - float(self.wc.goal_true()[2])) * 1000.0
-                raise Conflict(f"The plug is not seated in the socket (the TCP is {dz:.1f} mm above the seated "
-                               "height), so this pose is not a goal. Mate plug and socket first (Teleop), use "
-                               "Register goal (auto), or register anyway (force: true) to keep an unseated goal.")
-        elif mode == "auto":
-            rng = np.random.default_rng(self.scene_seed if seed is None else seed)
-            self._stop_motion()
-            try:
-                g = register_auto(self.wc, rng)
-            except RuntimeError as e:
-                raise Conflict(str(e)) from None
-            self.wc.divergences.clear()
-            self._move_listeners()
-        else:
-            raise BadRequest(f"mode must be 'current' or 'auto', got {mode!r}")
-        self.goal = g
-        g.save(self.store.goal_path(self.spec.name))
-        out = goal_dict(g)
-        if not g.inserted:
-            out["warning"] = "registered anyway: the plug was not seated, labels use this unseated pose"
-        return out
-
-    def _stop_motion(self) -> None:
-        self.mode = "idle"
-        self.target = None
-
-    # ------------------------------------------------------------- teleop
-    def _clamp(self, pose: np.ndarray) -> tuple[np.ndarray, bool]:
-        lim = self.limits
-        out = pose.copy()
-        for i, k in enumerate(("x", "y", "z", "yaw")):
-            out[i] = min(max(out[i], lim[k][0]), lim[k][1])
-        return out, bool(np.any(np.abs(out - pose) > 1e-12))
-
-    def _op_teleop_target(self, pose, speed: float | None = None, source: str = "api") -> dict:
-        """Move the TCP towards pose (x, y, z, psi) m / rad at `speed` m/s (IK, bounded).
-        source: who sent it ("gizmo" for a drag of the page's gizmo; any other source makes
-        the page snap its gizmo to the measured TCP while the arm moves)."""
-        if not isinstance(source, str) or not source or len(source) > 32:
-            raise BadRequest("source must be a short name (gizmo, typed, jog, panel, api)")
-        p = np.array([finite(v, f"pose[{i}]") for i, v in enumerate(pose)], dtype=float)
-        if p.shape != (4,):
-            raise BadRequest("pose must be 4 numbers (x, y, z, psi) in m / rad")
-        if speed is not None:
-            self.speed = finite(speed, "speed", 0.001, MAX_TELEOP_SPEED)
-        p, clamped = self._clamp(p)
-        # Keep yaw continuous with the command (no 2*pi jumps through the IK).
-        cur = self.wc.p_cmd[3]
-        p[3] = cur + math.remainder(p[3] - cur, 2 * math.pi)
-        p, _ = self._clamp(p)
-        self.target = p
-        self.mode = "teleop"
-        self.target_source = source
-        if source == "gizmo":
-            self._gizmo_cmd_at, self._gizmo_settled = time.monotonic(), False
-        else:
-            self._gizmo_sync_at = 0.0          # snap the gizmo now, and while the arm moves
-        return {"target": p.tolist(), "clamped": clamped, "speed": self.speed}
-
-    def _op_teleop_stop(self) -> dict:
-        """Emergency stop (any client, any time): hold the measured pose, drop the target,
-        abort a running insertion (it ends as 'aborted' on its next control tick)."""
-        if self.rollout is not None:
-            self._abort = True          # the insertion ends itself and resets the mode
-            return {"tcp_pose": self.wc.tcp_pose().tolist(), "run": "stopping"}
-        self._stop_motion()
-        self.wc.p_cmd = self.wc.tcp_pose()
-        self._move_listeners()
-        return {"tcp_pose": self.wc.tcp_pose().tolist()}
-
-    def _op_teleop_settings(self, speed: float | None = None, limits: dict | None = None) -> dict:
-        if speed is not None:
-            self.speed = finite(speed, "speed", 0.001, MAX_TELEOP_SPEED)
-        if limits is not None:
-            if not isinstance(limits, dict):
-                raise BadRequest("limits must be an object {x|y|z|yaw: [lo, hi]}")
-            new = dict(self.limits)
-            for k, v in limits.items():
-                if k not in DEFAULT_LIMITS:
-                    raise BadRequest(f"unknown limit {k!r}; use x, y, z, yaw")
-                if not isinstance(v, (list, tuple)) or len(v) != 2:
-                    raise BadRequest(f"limits.{k} must be [lo, hi]")
-                dlo, dhi = DEFAULT_LIMITS[k]
-                lo = finite(v[0], f"limits.{k}[0]", dlo, dhi)
-                hi = finite(v[1], f"limits.{k}[1]", dlo, dhi)
-                if lo > hi:
-                    raise BadRequest(f"limits.{k}: lo > hi")
-                new[k] = (lo, hi)
-            self.limits = new
-        return {"speed": self.speed, "limits": {k: list(v) for k, v in self.limits.items()}}
-
-    # ---------------------------------------------------------- recording
-    def _op_rec_start(self, dataset: str | None = None, tags: list | None = None) -> dict:
-        """Start a wiggle episode recorded from the teleop stream (needs a goal)."""
-        from data.collect import CollectConfig, Collector
-
-        if self.recorder is not None:
-            raise Conflict("already recording")
-        if self.goal is None:
-            raise Conflict("register a goal first: recordings are labelled against it")
-        name = check_name(dataset or self.spec.name, "dataset")
-        tags = list(tags or [])
-        for t in tags:
-            if not isinstance(t, str) or not t.strip() or len(t) > 64:
-                raise BadRequest(f"tags must be non-empty strings (<= 64 chars), got {t!r}")
-        out = self.store.dataset_dir(name, create=True)
-        # One recording is one episode (its success label belongs to the whole attempt),
-        # not 30-s files as for the sweeps.
-        cfg = CollectConfig(tags=["teleop", *tags], episode_samples=10**7)
-        self.recorder = Collector(self.wc, out, "wiggle", self.goal, seed=self.scene_seed, cfg=cfg)
-        self.recorder.resync()
-        self.rec = {"active": True, "dataset": name, "samples": 0, "started_wall": time.time(),
-                    "started_sim": float(self.wc.data.time), "rate_hz_sim": 0.0, "rate_hz_wall": 0.0,
-                    "files": []}
-        return dict(self.rec)
-
-    def _rec_sample(self) -> None:
-        r, c = self.rec, self.recorder
-        r["samples"] = c.samples
-        sim_el = float(self.wc.data.time) - r["started_sim"]
-        wall_el = time.time() - r["started_wall"]
-        r["rate_hz_sim"] = round(c.samples / sim_el, 2) if sim_el > 0 else 0.0
-        r["rate_hz_wall"] = round(c.samples / wall_el, 2) if wall_el > 0 else 0.0
-
-    def _rec_stop(self) -> dict:
-        c = self.recorder
-        c.close()
-        self.recorder = None
-        out = dict(self.rec, active=False, files=[Path(f).name for f in c.files], samples=c.samples)
-        self.rec = out
-        return out
-
-    def _op_rec_stop(self) -> dict:
-        if self.recorder is None:
-            raise Conflict("not recording")
-        return self._rec_stop()
-
-    # ------------------------------------------------------------- policy
-    def _start_policy_load(self, name_or_path: str | None, initial: bool = False) -> None:
-        from studio.store import GENERALIST
-
-        if name_or_path is None:
-            if not GENERALIST.is_file():
-                return
-            name, path = "generalist", GENERALIST
-        elif Path(name_or_path).suffix in (".safetensors", ".json") or "/" in name_or_path:
-            path = Path(name_or_path).resolve()
-            name = Path(name_or_path).stem.replace(".", "-").lower()[:64] or "checkpoint"
-            self.store.extra_checkpoints[name] = path
-        else:
-            name, path = name_or_path, self.store.checkpoint_path(name_or_path)
-        self.policy = {"name": name, "state": "loading", "error": None}
-
-        def load():
-            try:
-                from policy.checkpoint import load_checkpoint
-                from policy.rollout import PolicyPredictor
-
-                pol, meta = load_checkpoint(path)
-                pred = PolicyPredictor(pol, seed=0)
-                info = {"image_size": pol.cfg.image_size, "head": pol.cfg.head,
-                        "n_samples": pol.cfg.n_samples, "created_utc": meta.get("created_utc")}
-                self.submit("policy_ready", name=name, predictor=pred, info=info)
-            except Exception as e:       # reported in the state; the studio runs without a policy
-                self.submit("policy_ready", name=name, predictor=None, info={"error": f"{type(e).__name__}: {e}"})
-
-        threading.Thread(target=load, name="studio-policy-load", daemon=True).start()
-
-    def _op_policy_ready(self, name, predictor, info) -> dict:
-        self._predictor = predictor
-        if predictor is None:
-            self.policy = {"name": name, "state": "error", "error": info.get("error")}
-            return dict(self.policy)
-        self.policy = {"name": name, "state": "ready", "error": None, **info, "camera": predictor.camera}
-        if predictor.camera != self.wc.cfg.camera():
-            # A policy only makes sense on the views it was trained on: rebuild the same
-            # scene with its cameras (between insertions; during one, at the next scene).
-            self.camera = dict(predictor.camera)
-            if self.rollout is None:
-                self._build(self.spec, self.scene_seed)
-        return dict(self.policy)
-
-    def _op_load_policy(self, checkpoint: str) -> dict:
-        self.store.checkpoint_path(checkpoint)       # 4xx now if unknown
-        self._start_policy_load(checkpoint)
-        return dict(self.policy)
-
-    # ------------------------------------------------------------ control
-    def _op_take_control(self, client: str) -> dict:
-        self._driver = (client, time.monotonic())
-        return {"driver": client}
-
-    def _op_release_control(self, client: str) -> dict:
-        if self._driver is not None and self._driver[0] == client:
-            self._driver = None
-        return {"driver": None if self._driver is None else self._driver[0]}
-
-    # ------------------------------------------------------------ rollout
-    def _op_insert(self, controller: str = "c2f", seed: int | None = None, random_start: bool = True,
-                   speed: float = 2.0, n_samples: int | None = None, max_iters: int = 40) -> dict:
-        """Start an insertion attempt from the current scene (SPEC §6 controller).
-
-        random_start: teleport to a start drawn from the evaluation region (SPEC §7);
-        else start from the current pose. speed: pacing in x real time (0 = as fast as
-        possible). The scene (socket) is not re-randomised, so the goal stays valid."""
-        from policy.rollout import CONTROLLERS, RolloutConfig
-
-        if self.rollout is not None:
-            raise Conflict("An insertion is already running; wait for it to end or press Stop insertion.")
-        if controller not in CONTROLLERS:
-            raise BadRequest(f"controller must be one of {CONTROLLERS}, got {controller!r}")
-        if controller != "oracle" and self._predictor is None:
-            st = self.policy["state"]
-            raise Conflict(f"no policy loaded (state: {st}); load a checkpoint or use controller 'oracle'")
-        speed = finite(speed, "speed", 0.0, 50.0)
-        if isinstance(max_iters, bool) or not isinstance(max_iters, int) or not 1 <= max_iters <= 200:
-            raise BadRequest("max_iters must be an integer in [1, 200]")
-        if n_samples is not None and (isinstance(n_samples, bool) or not isinstance(n_samples, int)
-                                      or not 1 <= n_samples <= 64):
-            raise BadRequest("n_samples must be an integer in [1, 64]")
-        if seed is None:
-            seed = int(time.time() * 1000) % 2**31
-        if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed < 2**31:
-            raise BadRequest("seed must be an integer in [0, 2^31)")
-        if self.recorder is not None:
-            self._rec_stop()
-        pred = self._predictor if controller != "oracle" else None
-        if pred is not None:
-            pred.n_samples = n_samples
-        from studio.rollout_live import LiveRollout
-
-        start = None if random_start else self.wc.tcp_pose()
-        self.rollout = LiveRollout(self.wc, pred, RolloutConfig(controller=controller, max_iters=max_iters),
-                                   seed=seed, randomize=False, start=start, hook=self._rollout_hook)
-        self._abort = False
-        self.mode = "rollout"
-        self.target = None
-        self.run = {"status": "running", "controller": controller, "seed": seed, "speed": speed,
-                    "started": time.time(), "ticks": [], "summary": None,
-                    "_t0_wall": time.perf_counter(), "_t0_sim": float(self.wc.data.time)}
-        for ls in self.listeners:
-            self._notify(ls, "on_run_start", self.run)
-        return {"status": "running", "controller": controller, "seed": seed}
-
-    def _op_run_stop(self) -> dict:
-        if self.rollout is None:
-            return {"status": self.run["status"]}
-        self._abort = True
-        return {"status": "stopping"}
-
-    def _rollout_hook(self) -> None:
-        """Called by the rollout on every control tick: pace, publish, answer commands."""
-        r = self.run
-        if r["speed"] > 0:
-            ahead = (float(self.wc.data.time) - r["_t0_sim"]) / r["speed"] - (time.perf_counter() - r["_t0_wall"])
-            while ahead > 0.002 and not self._abort:
-                self._drain(min(ahead, 0.02))
-                ahead = (float(self.wc.data.time) - r["_t0_sim"]) / r["speed"] - (time.perf_counter() - r["_t0_wall"])
-        else:
-            self._drain(0.0)
-        self._publish()
-        if self._abort or self._stop.is_set():
-            raise _Abort()
-
-    def _rollout_step(self) -> None:
-        from dataclasses import asdict
-
-        ro = self.rollout
-        status = None
-        try:
-            if self._abort:               # stopped between two controller iterations
-                raise _Abort()
-            tick = ro.iterate()
-            td = asdict(tick)
-            self.run["ticks"].append(td)
-            for ls in self.listeners:
-                self._notify(ls, "on_tick", td)
-            if ro.done:
-                status = "success" if ro.success else "failure"
-        except _Abort:
-            status = "aborted"
-        except Exception as e:
-            log.exception("insertion failed")
-            status = "error"
-            self.run["error"] = f"{type(e).__name__}: {e}"
-        if status is not None:
-            self.run["status"] = status
-            self.run["summary"] = ro.summary()
-            self.run["finished"] = time.time()
-            self.last_rollout, self.rollout = ro, None
-            self.mode = "idle"
-            self.wc.p_cmd = self.wc.tcp_pose()
-            self.wc.divergences.clear()
-            self._move_listeners()
-            for ls in self.listeners:
-                self._notify(ls, "on_run_end", self.run)
-        self._publish(force=True)
-
-    # ------------------------------------------------------- job support
-    def _op_snapshot_scene(self) -> dict:
-        """Everything a job needs to rebuild this scene on its own Workcell."""
-        wc, m, d = self.wc, self.wc.model, self.wc.data
-        return {"object": self.spec.name, "object_toml": self.spec.source, "object_path": self.spec.path,
-                "split": self.spec.split, "seed": self.scene_seed, "workcell_cfg": wc.cfg.to_dict(),
-                "socket_pose": wc.socket_pose.tolist(), "mocap_pos": d.mocap_pos.copy(),
-                "mocap_quat": d.mocap_quat.copy(), "n_distractors": wc.n_distractors,
-                "geom_rgba": m.geom_rgba.copy(), "mat_rgba": m.mat_rgba.copy(),
-                "mat_texrepeat": m.mat_texrepeat.copy(), "light_diffuse": m.light_diffuse.copy(),
-                "light_pos": m.light_pos.copy(), "light_dir": m.light_dir.copy(),
-                "goal": None if self.goal is None else self.goal.to_dict(),
-                "tcp_pose": wc.tcp_pose().tolist()}
-
+            self._ops[name] = read_only(fn)

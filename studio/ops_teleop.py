@@ -1,0 +1,110 @@
+"""Teleop commands: a target for the TCP, the emergency stop, speed and workspace limits,
+and the control lease (who may drive the robot).
+
+Each is ``fn(app, **args)`` on the sim thread (`studio.app.StudioApp`). Poses are
+``(x, y, z, psi)`` of the TCP (plug tip), world frame, m / rad; speeds m/s.
+"""
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+
+from studio.command import CommandSpec
+from studio.errors import BadRequest
+from studio.validate import finite
+
+#: Teleop workspace (world, m / rad): the TCP target is clamped into this box.
+DEFAULT_LIMITS = {"x": (0.30, 0.78), "y": (-0.32, 0.32), "z": (0.0, 0.40),
+                  "yaw": (-math.radians(150), math.radians(150))}
+MAX_TELEOP_SPEED = 0.15      # m/s, the Workcell's own cap
+
+
+def clamp(limits: dict, pose: np.ndarray) -> tuple[np.ndarray, bool]:
+    """pose (4,) clamped into limits {x|y|z|yaw: (lo, hi)}; and whether it was moved."""
+    out = pose.copy()
+    for i, k in enumerate(("x", "y", "z", "yaw")):
+        out[i] = min(max(out[i], limits[k][0]), limits[k][1])
+    return out, bool(np.any(np.abs(out - pose) > 1e-12))
+
+
+def teleop_target(app, pose, speed: float | None = None, source: str = "api") -> dict:
+    """Move the TCP towards pose (x, y, z, psi) m / rad at `speed` m/s (IK, bounded).
+    source: who sent it ("gizmo" for a drag of the page's gizmo; any other source makes
+    the page snap its gizmo to the measured TCP while the arm moves)."""
+    if not isinstance(source, str) or not source or len(source) > 32:
+        raise BadRequest("source must be a short name (gizmo, typed, jog, panel, api)")
+    p = np.array([finite(v, f"pose[{i}]") for i, v in enumerate(pose)], dtype=float)
+    if p.shape != (4,):
+        raise BadRequest("pose must be 4 numbers (x, y, z, psi) in m / rad")
+    if speed is not None:
+        app.speed = finite(speed, "speed", 0.001, MAX_TELEOP_SPEED)
+    p, clamped = clamp(app.limits, p)
+    # Keep yaw continuous with the command (no 2*pi jumps through the IK).
+    cur = app.wc.p_cmd[3]
+    p[3] = cur + math.remainder(p[3] - cur, 2 * math.pi)
+    p, _ = clamp(app.limits, p)
+    app.target = p
+    app.mode = "teleop"
+    app.target_source = source
+    if source == "gizmo":
+        app.gizmo_dragged()
+    else:
+        app.gizmo_snap_soon()             # snap the gizmo now, and while the arm moves
+    return {"target": p.tolist(), "clamped": clamped, "speed": app.speed}
+
+
+def teleop_stop(app) -> dict:
+    """Emergency stop (any client, any time): hold the measured pose, drop the target,
+    abort a running insertion (it ends as 'aborted' on its next control tick)."""
+    if app.rollout is not None:
+        app.abort_run()                   # the insertion ends itself and resets the mode
+        return {"tcp_pose": app.wc.tcp_pose().tolist(), "run": "stopping"}
+    app.stop_motion()
+    app.wc.p_cmd = app.wc.tcp_pose()
+    app.move_listeners()
+    return {"tcp_pose": app.wc.tcp_pose().tolist()}
+
+
+def teleop_settings(app, speed: float | None = None, limits: dict | None = None) -> dict:
+    if speed is not None:
+        app.speed = finite(speed, "speed", 0.001, MAX_TELEOP_SPEED)
+    if limits is not None:
+        if not isinstance(limits, dict):
+            raise BadRequest("limits must be an object {x|y|z|yaw: [lo, hi]}")
+        new = dict(app.limits)
+        for k, v in limits.items():
+            if k not in DEFAULT_LIMITS:
+                raise BadRequest(f"unknown limit {k!r}; use x, y, z, yaw")
+            if not isinstance(v, (list, tuple)) or len(v) != 2:
+                raise BadRequest(f"limits.{k} must be [lo, hi]")
+            dlo, dhi = DEFAULT_LIMITS[k]
+            lo = finite(v[0], f"limits.{k}[0]", dlo, dhi)
+            hi = finite(v[1], f"limits.{k}[1]", dlo, dhi)
+            if lo > hi:
+                raise BadRequest(f"limits.{k}: lo > hi")
+            new[k] = (lo, hi)
+        app.limits = new
+    return {"speed": app.speed, "limits": {k: list(v) for k, v in app.limits.items()}}
+
+
+def take_control(app, client: str) -> dict:
+    app.driver = (client, time.monotonic())
+    return {"driver": client}
+
+
+def release_control(app, client: str) -> dict:
+    if app.driver is not None and app.driver[0] == client:
+        app.driver = None
+    return {"driver": None if app.driver is None else app.driver[0]}
+
+
+OPS = {
+    "teleop_target": CommandSpec(teleop_target, what="move the arm"),
+    "teleop_stop": CommandSpec(teleop_stop, stop=True),
+    "teleop_settings": CommandSpec(teleop_settings, what="change the teleop settings"),
+    # The lease commands get the sender's client id as `client` (StudioApp._execute).
+    "take_control": CommandSpec(take_control, mutating=False, live_ok=True),
+    "release_control": CommandSpec(release_control, mutating=False, live_ok=True),
+}
