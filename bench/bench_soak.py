@@ -2,6 +2,7 @@
 
     .venv/bin/python bench/bench_soak.py [--minutes 30] [--pollers 3] [--websockets 1] [--browser]
                                          [--out results/studio/bench_soak.json]
+    .venv/bin/python bench/bench_soak.py --reconnects 200 [--rounds 4] [--out results/bench/reconnect.json]
 
 Starts `studio serve` (page + API) on free ports and runs, for --minutes:
 - `--pollers` API clients, each looping GET /api/health, /api/state, /api/telemetry and a
@@ -15,6 +16,12 @@ end (growth %), threads and file descriptors, the sim's real-time factor over th
 (t_sim_total advance / wall time; 1.0 = real time), API errors and p50 / p99 latency. The
 30-minute soak is the reliability goal; `--minutes 1` is the CI-size form. Prints one JSON
 object and writes it to --out.
+
+`--reconnects N`: instead of the soak, websocket reconnects alone (connect, first message,
+close), 20 to warm up, then --rounds rounds of N, with the server's RSS, threads and file
+descriptors after each round; twice, with glibc's default (dynamic) malloc thresholds
+(``STUDIO_GLIBC_MALLOC_DEFAULTS=1``) and with the studio's fixed ones (`studio.malloc`),
+so the JSON holds the before and the after.
 """
 from __future__ import annotations
 
@@ -89,6 +96,41 @@ async def ws_client(url: str, version: str, stop: threading.Event, counts: dict,
             await asyncio.sleep(2.0)
 
 
+def reconnect_rounds(per_round: int, rounds: int, env: dict) -> dict:
+    """One `studio serve` (page + API): 20 warm-up reconnects, then `rounds` x `per_round`."""
+    import viser
+    import websockets
+
+    tmp = Path(tempfile.mkdtemp(prefix="reconnect-"))
+    s = StudioServer(tmp, env=env).wait()
+    url = f"ws://127.0.0.1:{s.port}"
+
+    async def connect(n: int) -> None:
+        for _ in range(n):
+            async with websockets.connect(url, subprotocols=[f"viser-v{viser.__version__}"], max_size=2**27) as w:
+                await asyncio.wait_for(w.recv(), 20)
+
+    try:
+        asyncio.run(connect(20))
+        time.sleep(2.0)
+        start = proc_counts(s.proc.pid)
+        after = []
+        t0 = time.monotonic()
+        for _ in range(rounds):
+            asyncio.run(connect(per_round))
+            time.sleep(2.0)                # viser's disconnect callbacks
+            after.append(proc_counts(s.proc.pid))
+        wall = time.monotonic() - t0
+    finally:
+        s.stop()
+    rss = [start["rss_mb"]] + [p["rss_mb"] for p in after]
+    return {"env": env, "start": start, "after_each_round": after,
+            "rss_mb_growth_per_round": [round(b - a, 1) for a, b in zip(rss, rss[1:])],
+            "rss_mb_growth_total": round(rss[-1] - rss[0], 1),
+            "kb_per_reconnect": round(1024 * (rss[-1] - rss[0]) / (per_round * rounds), 1),
+            "wall_s": round(wall, 1)}
+
+
 def browser(page_url: str, stop: threading.Event, out: dict) -> None:
     try:
         from playwright.sync_api import sync_playwright
@@ -111,9 +153,21 @@ def main() -> int:
     ap.add_argument("--pollers", type=int, default=3)
     ap.add_argument("--websockets", type=int, default=1)
     ap.add_argument("--browser", action="store_true", help="also the page in headless Chromium")
-    ap.add_argument("--out", default=str(ROOT / "results" / "studio" / "bench_soak.json"))
+    ap.add_argument("--out", default=None, help="default: results/studio/bench_soak.json, "
+                                                "with --reconnects results/bench/reconnect.json")
+    ap.add_argument("--reconnects", type=int, default=0, help="reconnects per round (no soak)")
+    ap.add_argument("--rounds", type=int, default=4)
     a = ap.parse_args()
     import viser
+
+    if a.reconnects:
+        from studio.malloc import KEEP_DEFAULTS_ENV
+
+        res = {"reconnects_per_round": a.reconnects, "rounds": a.rounds,
+               "glibc_defaults": reconnect_rounds(a.reconnects, a.rounds, {KEEP_DEFAULTS_ENV: "1"}),
+               "studio_fixed_thresholds": reconnect_rounds(a.reconnects, a.rounds, {}),
+               "load_avg_1min": round(os.getloadavg()[0], 1)}
+        return _write(res, a.out or str(ROOT / "results" / "bench" / "reconnect.json"))
 
     total_s = a.minutes * 60.0
     warm_s = min(60.0, total_s / 10)
@@ -164,8 +218,12 @@ def main() -> int:
         "ws_mb": [round(w.get("bytes", 0) / 1e6, 1) for w in ws_counts], "samples": samples,
         "load_avg_1min": round(os.getloadavg()[0], 1),
     }
+    return _write(res, a.out or str(ROOT / "results" / "studio" / "bench_soak.json"))
+
+
+def _write(res: dict, path: str) -> int:
     print(json.dumps(res))
-    out = Path(a.out)
+    out = Path(path)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(res, indent=2) + "\n")
     return 0
