@@ -128,11 +128,14 @@ def cmd_serve(a) -> int:
     store = Store(cfg.data_dir)
     _recover(store)
     app = StudioApp(cfg, store=store)
-    rerun = {j.rerun_of for j in app.jobs.loaded}
+    from studio.jobs.specs import RESUMABLE
+
+    followed = {j.rerun_of for j in app.jobs.loaded} | {j.resume_of for j in app.jobs.loaded}
     for j in app.jobs.loaded[-5:]:
-        if j.state == "interrupted" and j.id not in rerun:
-            print(f"studio: job {j.id} ({j.kind}) was interrupted by a stop; "
-                  f"POST /api/jobs/{j.id}/rerun runs it again", file=sys.stderr, flush=True)
+        if j.state == "interrupted" and j.id not in followed:
+            how = (f"POST /api/jobs/{j.id}/resume continues it" if j.kind in RESUMABLE
+                   else f"POST /api/jobs/{j.id}/rerun runs it again")
+            print(f"studio: job {j.id} ({j.kind}) was interrupted by a stop; {how}", file=sys.stderr, flush=True)
     view = proxy = None
     try:
         app.start()
