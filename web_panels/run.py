@@ -44,18 +44,22 @@ class RunPanel(Panel):
         series = lambda: ({"label": "iter"}, {"label": "pred", "stroke": "#e8590c", "width": 2},
                           {"label": "true", "stroke": "#1c7ed6", "width": 2})
         # No per-plot titles (they cost the height that keeps all five on a 900-px screen): the
-        # y axis carries the component's name; the phase plot's title names the phases.
+        # y axis carries the component's short name (a longer label is cut at this height),
+        # the phase plot's title says the Δ axes are arcsinh-scaled (so the fine phase's
+        # sub-mm steps are not flattened by the first 46 mm coarse one), and its y axis names
+        # the phases. The top padding keeps the highest tick value inside the plot.
         self.plots = []
         for i, (label, _) in enumerate(COMPONENTS):
-            self.plots.append(g.add_uplot(self._data(i), series(), height=92,
-                                          axes=({"size": 22}, {"size": 62, "space": 18, "label": f"{label} asinh",
+            self.plots.append(g.add_uplot(self._data(i), series(), height=92, padding=(10, 8, 0, 0),
+                                          axes=({"size": 22}, {"size": 62, "space": 18, "label": label,
                                                               "labelSize": 16}),
                                           legend={"show": i == 0},
                                           scales={"x": {"time": False}, "y": {"distr": 4, "asinh": 0.5}}))
         self.phase_plot = g.add_uplot(
             self._phase_data(), ({"label": "iter"}, *({"label": n, "stroke": c, "width": 6} for _, n, c in PHASES)),
-            title="phase: 1 coarse (orange) · 2 fine z (blue) · 3 contact (green)", height=80,
-            axes=({"size": 22}, {"size": 62, "label": "phase", "labelSize": 16}), legend={"show": False},
+            title="phase (Δ axes above: arcsinh scale)", height=90, padding=(8, 8, 0, 0),
+            axes=({"size": 22}, {"size": 62, "label": "phase", "labelSize": 16, "splits": (1, 2, 3),
+                                 "values": tuple(n.split(" ", 1)[1] for _, n, _c in PHASES)}), legend={"show": False},
             scales={"x": {"time": False}, "y": {"auto": False, "range": [0.5, 3.5]}})
         with g.add_folder("Options", expand_by_default=False):
             # In the folder: the four plots and the phase keep their room on a 900-px screen
