@@ -74,8 +74,9 @@ class TrainConfig:
         workers only steal cycles from the convolutions).
     threads: torch intra-op threads on CPU (0 = all cores this process may use).
     ckpt_every / log_every: steps between checkpoints / progress reports.
-    amp: bf16 autocast for the encoder on CUDA (ignored on CPU).
-    precision: "auto" (bf16 autocast on CUDA when ``amp``, fp32 on CPU), "fp32", or "bf16"
+    amp: with precision "auto", allow bf16 autocast on CUDA (False: fp32 there).
+    precision: "auto" (bf16 autocast on CUDA when ``amp`` and on CPUs with AMX/AVX512-BF16,
+        fp32 on other CPUs), "fp32", or "bf16"
         (autocast of the encoder on any device; on CPU also channels_last, for CPUs with
         AMX-BF16 / AVX512-BF16: see ``cpu_has_bf16``). The Δp head stays fp32 always.
     ship_fp16: store the shipped checkpoint's weights as fp16.
@@ -167,12 +168,27 @@ def cpu_has_bf16() -> bool:
 PRECISIONS = ("auto", "fp32", "bf16")
 
 
+def cpu_has_bf16() -> bool:
+    """Whether this CPU computes bf16 natively (AMX-BF16 or AVX512-BF16, from
+    /proc/cpuinfo's flags; False where that cannot be read)."""
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("flags"):
+                    flags = set(line.split(":", 1)[1].split())
+                    return bool(flags & {"amx_bf16", "avx512_bf16"})
+    except OSError:
+        pass
+    return False
+
+
 def use_bf16(tcfg: TrainConfig, dev: torch.device) -> bool:
-    """Whether the encoder runs under bf16 autocast (see TrainConfig.precision)."""
+    """Whether the encoder runs under bf16 autocast (see TrainConfig.precision): "auto" is
+    bf16 on CUDA (when ``amp``) and on CPUs with native bf16, fp32 elsewhere."""
     if tcfg.precision not in PRECISIONS:
         raise ValueError(f"precision must be one of {PRECISIONS}, got {tcfg.precision!r}")
     if tcfg.precision == "auto":
-        return bool(tcfg.amp and dev.type == "cuda")
+        return bool(tcfg.amp) if dev.type == "cuda" else cpu_has_bf16()
     return tcfg.precision == "bf16"
 
 

@@ -345,8 +345,8 @@ def register(sub, groups) -> None:
     config_arg(s, TrainConfig, "val_every")
     config_arg(s, TrainConfig, "max_wall_s", "stop (and save) after this long; 0 = no limit")
     config_arg(s, TrainConfig, "ship_fp16", "ship fp16 weights", flag="--fp16")
-    config_arg(s, TrainConfig, "precision", "encoder arithmetic: auto = bf16 autocast on CUDA, fp32 on CPU; "
-               "bf16 = autocast + channels_last anywhere (CPUs with AMX-BF16 / AVX512-BF16)",
+    config_arg(s, TrainConfig, "precision", "encoder arithmetic: auto = bf16 autocast on CUDA and on CPUs with AMX-BF16 / "
+               "AVX512-BF16 (with channels_last), fp32 on other CPUs; bf16 / fp32 force it",
                choices=["auto", "fp32", "bf16"])
     s.add_argument("--nproc", type=int, default=None,
                    help="data-parallel processes on this machine (launches torchrun; the batch is split "
