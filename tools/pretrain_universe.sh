@@ -12,7 +12,7 @@
 #            scenes x (300 sweep + 120 wiggle), all at 96 px, 60 deg 4x MSAA wrist
 #            cameras, plug and housing colours over the whole hue range, wrist camera
 #            mounts jittered by up to 1 mm / 1 deg per scene
-#   train:   from the paper-protocol generalist (checkpoints/paper_generalist, = v8), lr
+#   train:   u1 from the paper-protocol generalist (checkpoints/paper_generalist, = v8), lr
 #            2e-4, Δψ weighted 2, STEPS steps x batch 32, bf16, on 75 % of the episodes
 #   (the shipped u1 was trained on 351 of the 400 universe units: its collection was
 #   stopped to leave time to train; see docs/RESULTS.md)
@@ -45,3 +45,20 @@ mkdir -p "$R"
 .venv/bin/studio train --data "$R/paper_data" "$R/universe_data" --init "$INIT" --out "$R/universe_u1.safetensors" \
   --steps "$STEPS" --batch 32 --lr 2e-4 --yaw-weight 2 --ckpt-every 250 --val-every "$((STEPS / 2))" --seed 21 \
   --precision bf16 --threads "${THREADS:-1}" --preload --fraction "${FRACTION:-0.75}"
+# Session 8 stages of the shipped default (u3). u2: the same data with all 400 universe units,
+# longer. (The shipped u3 started from u2's state at step 3500 of these 6000: u2 was stopped
+# there by hand for time, with the cosine schedule planned for 6000; this line runs the
+# planned stage.) Then top-face wiggle frames (the fine-tune's scripted operator: rub power 1,
+# lift to move), where the failed held-out trials of u1 ended, and u3 on everything.
+U1="$R/universe_u1.safetensors"
+.venv/bin/studio train --data "$R/paper_data" "$R/universe_data" --init "$U1" --out "$R/universe_u2.safetensors" \
+  --steps 6000 --batch 32 --lr 1.5e-4 --yaw-weight 2 --ckpt-every 250 --val-every 3000 --seed 22 \
+  --precision bf16 --threads "${THREADS:-1}" --preload --fraction 0.85
+TOP=(--sweep 0 --object-colors random --cam-jitter-mm 1 --cam-jitter-deg 1 --wiggle-rub-power 1 --wiggle-lift-to-move)
+.venv/bin/studio collect dataset --objects "$R/objects_train" --scenes 1 --wiggle 150 --out "$R/topface_universe" \
+  --seed 13 "${TOP[@]}" "${W[@]}"
+.venv/bin/studio collect dataset --objects train --scenes 3 --wiggle 200 --out "$R/topface_paper" --seed 14 "${TOP[@]}" "${W[@]}"
+.venv/bin/studio train --data "$R/paper_data" "$R/universe_data" "$R/topface_universe" "$R/topface_paper" \
+  --init "$R/universe_u2.safetensors" --out "$R/universe_u3.safetensors" \
+  --steps 2000 --batch 32 --lr 1.5e-4 --yaw-weight 2 --ckpt-every 250 --val-every 1000 --seed 23 \
+  --precision bf16 --threads "${THREADS:-1}" --preload --fraction 0.7
