@@ -9,7 +9,7 @@ from pathlib import Path
 import httpx
 import pytest
 
-from tools.studio_server import CHROMIUM_ARGS, StudioServer, tiny_checkpoint
+from tools.studio_server import CHROMIUM_ARGS, StudioServer, tiny_checkpoint, until
 
 pytest.importorskip("playwright.sync_api")
 if not Path("/usr/bin/chromium").exists():
@@ -40,16 +40,6 @@ def page(server):
         pg.goto(server.page)
         yield pg
         b.close()
-
-
-def until(fn, timeout: float = 30.0, every: float = 0.25):
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        v = fn()
-        if v:
-            return v
-        time.sleep(every)
-    raise AssertionError(f"condition not met within {timeout} s")
 
 
 def tab(page, name: str) -> None:

@@ -7,14 +7,13 @@ run to rerun" button writing the .rrd."""
 from __future__ import annotations
 
 import base64
-import time
 from pathlib import Path
 
 import httpx
 import numpy as np
 import pytest
 
-from tools.studio_server import CHROMIUM_ARGS, StudioServer
+from tools.studio_server import CHROMIUM_ARGS, StudioServer, until
 
 pytest.importorskip("playwright.sync_api")
 if not Path("/usr/bin/chromium").exists():
@@ -77,16 +76,6 @@ def seeded(tmp_path_factory):
 def api(seeded):
     with httpx.Client(base_url=seeded[0].api, timeout=60.0, headers={"X-Studio-Client": "tests"}) as c:
         yield c
-
-
-def until(fn, timeout: float = 30.0, every: float = 0.25):
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        v = fn()
-        if v:
-            return v
-        time.sleep(every)
-    raise AssertionError(f"condition not met within {timeout} s")
 
 
 def browse(api, **q) -> dict:

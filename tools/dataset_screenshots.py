@@ -21,10 +21,10 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-import httpx  # noqa: E402
-import numpy as np  # noqa: E402
+import httpx
+import numpy as np
 
-from tools.studio_server import CHROMIUM_ARGS, StudioServer  # noqa: E402
+from tools.studio_server import CHROMIUM_ARGS, StudioServer, dismiss_webgl_notice
 
 
 def write_dataset(root: Path, n_episodes: int) -> None:
@@ -99,9 +99,7 @@ def main() -> int:
             pg.goto(s.page)
             pg.get_by_role("tab", name="Dataset", exact=True).wait_for(timeout=120_000)
             time.sleep(3)
-            pg.evaluate("""() => { for (const e of document.querySelectorAll('div')) {
-                if (e.textContent.startsWith('Software WebGL') && e.querySelector('button')) {
-                    e.querySelector('button').click(); return; } } }""")
+            dismiss_webgl_notice(pg)
             pg.get_by_role("tab", name="Dataset", exact=True).click()
             pg.wait_for_function("() => document.querySelectorAll('.ds-card img').length >= 24", timeout=180_000)
             time.sleep(2)

@@ -19,7 +19,13 @@ sys.path.insert(0, str(ROOT))
 
 import httpx
 
-from tools.studio_server import CHROMIUM_ARGS, StudioServer, tiny_checkpoint, wait_job
+from tools.studio_server import (
+    CHROMIUM_ARGS,
+    StudioServer,
+    dismiss_webgl_notice,
+    tiny_checkpoint,
+    wait_job,
+)
 
 PANELS = ("scene", "teleop", "goal", "record", "sweep", "finetune", "run", "dataset")
 
@@ -49,10 +55,7 @@ def main() -> int:
             pg.goto(s.page)
             pg.get_by_role("tab", name="Goal", exact=True).wait_for(timeout=60_000)
             time.sleep(3)
-            # close the browser's own "software WebGL" notice (headless Chromium has no GPU)
-            pg.evaluate("""() => { for (const e of document.querySelectorAll('div')) {
-                if (e.textContent.startsWith('Software WebGL') && e.querySelector('button')) {
-                    e.querySelector('button').click(); return; } } }""")
+            dismiss_webgl_notice(pg)
 
             def shot(tab: str, name: str, wait: float = 1.5):
                 pg.get_by_role("tab", name=tab, exact=True).click()

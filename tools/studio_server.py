@@ -67,7 +67,7 @@ class StudioServer:
         self.api = f"http://127.0.0.1:{self.api_port}"
         self.page = f"http://127.0.0.1:{self.port}/"
 
-    def wait(self, timeout: float = 60.0, headers: dict | None = None) -> "StudioServer":
+    def wait(self, timeout: float = 60.0, headers: dict | None = None) -> StudioServer:
         end = time.monotonic() + timeout
         while time.monotonic() < end:
             if self.proc.poll() is not None:
@@ -104,3 +104,22 @@ def wait_job(client, job_id: str, timeout: float = 120.0) -> dict:
             return j
         time.sleep(0.25)
     raise TimeoutError(f"job {job_id} still {j['state']} after {timeout} s: {json.dumps(j)[:400]}")
+
+
+def until(fn, timeout: float = 30.0, every: float = 0.25):
+    """fn()'s first truthy value, polled every `every` s; AssertionError after `timeout` s."""
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        v = fn()
+        if v:
+            return v
+        time.sleep(every)
+    raise AssertionError(f"condition not met within {timeout} s")
+
+
+def dismiss_webgl_notice(page) -> None:
+    """Close headless Chromium's own "Software WebGL" notice (there is no GPU), which would
+    otherwise cover part of a screenshot."""
+    page.evaluate("""() => { for (const e of document.querySelectorAll('div')) {
+        if (e.textContent.startsWith('Software WebGL') && e.querySelector('button')) {
+            e.querySelector('button').click(); return; } } }""")
