@@ -410,18 +410,16 @@ class DatasetIndex:
     # -- tags -----------------------------------------------------------------------------
     def tag(self, ids, *tags: str) -> None:
         """Add tags to episodes. ids: one id or a list."""
-        ids = _ids(ids)
-        tags = self._check_tags(tags)
-        self._require(ids)
-        with self._db:
-            self._db.execute("BEGIN")
-            for eid in ids:
-                for t in tags:
-                    self._db.execute("INSERT OR IGNORE INTO tags VALUES(?,?,'user')", (eid, t))
-                    self._db.execute("DELETE FROM tags_removed WHERE episode_id=? AND tag=?", (eid, t))
+        self._edit_tags(ids, tags, ("INSERT OR IGNORE INTO tags VALUES(?,?,'user')",
+                                    "DELETE FROM tags_removed WHERE episode_id=? AND tag=?"))
 
     def untag(self, ids, *tags: str) -> None:
         """Remove tags (also the file's own tags: remembered so a rescan keeps them off)."""
+        self._edit_tags(ids, tags, ("DELETE FROM tags WHERE episode_id=? AND tag=?",
+                                    "INSERT OR IGNORE INTO tags_removed VALUES(?,?)"))
+
+    def _edit_tags(self, ids, tags, statements: tuple[str, ...]) -> None:
+        """Run each statement with (episode id, tag) for every pair, in one transaction."""
         ids = _ids(ids)
         tags = self._check_tags(tags)
         self._require(ids)
@@ -429,8 +427,8 @@ class DatasetIndex:
             self._db.execute("BEGIN")
             for eid in ids:
                 for t in tags:
-                    self._db.execute("DELETE FROM tags WHERE episode_id=? AND tag=?", (eid, t))
-                    self._db.execute("INSERT OR IGNORE INTO tags_removed VALUES(?,?)", (eid, t))
+                    for sql in statements:
+                        self._db.execute(sql, (eid, t))
 
     @staticmethod
     def _check_tags(tags) -> list[str]:

@@ -8,6 +8,7 @@ import json
 import math
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -129,6 +130,25 @@ def number(value: float, what: str, lo: float | None = None, hi: float | None = 
 def die_units(e) -> None:
     """A unit-based build (dataset, rollouts) stopped by a worker failure: finished units stay."""
     die(f"{e} (finished units are kept; rerun the same command to resume)", 1)
+
+
+def run_units(desc: str, build: Callable[[Callable], dict], bad_input: tuple = ()) -> int:
+    """Run a resumable unit-based build (a dataset, rollouts) with a progress bar:
+    build(progress_callback) -> its summary, printed as JSON. Exit code 1 when units
+    failed; a worker failure or an exception of `bad_input` ends with a clear error."""
+    from data.workers import WorkerError
+
+    bar, cb = progress_bar(1, desc)
+    try:
+        res = build(cb)
+    except bad_input as e:
+        die(str(e))
+    except WorkerError as e:
+        die_units(e)
+    finally:
+        bar.close()
+    print(json.dumps(res))
+    return 0 if not res["failures"] else 1
 
 
 def print_json(obj: Any) -> None:

@@ -7,7 +7,7 @@ import sys
 import time
 from pathlib import Path
 
-from studio.cli.common import config_arg, die, die_units, number, progress_bar, resolve
+from studio.cli.common import config_arg, die, number, progress_bar, resolve, run_units
 
 
 def _stop_on_signals():
@@ -81,19 +81,10 @@ def cmd_collect_dataset(a) -> int:
                cam_fovy_deg=a.cam_fovy_deg, cam_offsamples=a.cam_offsamples, object_colors=a.object_colors,
                cam_jitter_mm=number(a.cam_jitter_mm, "--cam-jitter-mm", 0.0, 10.0),
                cam_jitter_deg=number(a.cam_jitter_deg, "--cam-jitter-deg", 0.0, 10.0))
-    from data.workers import WorkerError
     from studio.cli.policy import workers_check
 
     workers_check(a)
-    bar, cb = progress_bar(1, "dataset")
-    try:
-        res = build(r, a.out, progress=cb, workers=a.workers, address=a.ray_address)
-    except WorkerError as e:
-        die_units(e)
-    finally:
-        bar.close()
-    print(json.dumps(res))
-    return 0 if not res["failures"] else 1
+    return run_units("dataset", lambda cb: build(r, a.out, progress=cb, workers=a.workers, address=a.ray_address))
 
 
 def cmd_dataset_stats(a) -> int:

@@ -9,7 +9,7 @@ def cmd_experiment(a) -> int:
     from policy.finetune import FinetuneConfig
     from studio.experiments import EXPERIMENTS, OUT, run_experiment, run_finetune_table
 
-    log = lambda m: print(m, file=sys.stderr, flush=True)  # noqa: E731
+    log = lambda m: print(m, file=sys.stderr, flush=True)
     if a.name == "finetune":
         OUT.mkdir(parents=True, exist_ok=True)
         out = run_finetune_table(checkpoint=a.checkpoint, steps=a.train_steps or FinetuneConfig.steps,

@@ -6,8 +6,18 @@ import sys
 import time
 from pathlib import Path
 
-from studio.cli.common import (command_line, config_arg, die, die_units, expand, number, parse_range, progress_bar,
-                               resolve, write_json)
+from studio.cli.common import (
+    command_line,
+    config_arg,
+    die,
+    expand,
+    number,
+    parse_range,
+    progress_bar,
+    resolve,
+    run_units,
+    write_json,
+)
 
 
 def _default_checkpoint() -> Path:
@@ -62,25 +72,14 @@ def cmd_collect_rollouts(a) -> int:
     from policy.checkpoint import CheckpointError
     from policy.rollout_data import build_rollout_dataset
 
-    from data.workers import WorkerError
-
     workers_check(a)
     ckpt = Path(a.checkpoint) if a.checkpoint else _default_checkpoint()
     if not ckpt.exists():
         die(f"checkpoint {ckpt} not found")
-    bar, cb = progress_bar(1, "rollouts")
-    try:
-        res = build_rollout_dataset(ckpt, a.objects.split(","), a.out, scenes_per_object=a.scenes,
-                                    samples_per_scene=a.samples, seed=a.seed, max_iters=a.max_iters,
-                                    progress=cb, workers=a.workers, address=a.ray_address)
-    except (ValueError, NotADirectoryError, CheckpointError) as e:
-        die(str(e))
-    except WorkerError as e:
-        die_units(e)
-    finally:
-        bar.close()
-    print(json.dumps(res))
-    return 0 if not res["failures"] else 1
+    return run_units("rollouts", lambda cb: build_rollout_dataset(
+        ckpt, a.objects.split(","), a.out, scenes_per_object=a.scenes, samples_per_scene=a.samples, seed=a.seed,
+        max_iters=a.max_iters, progress=cb, workers=a.workers, address=a.ray_address),
+        bad_input=(ValueError, NotADirectoryError, CheckpointError))
 
 
 # -------------------------------------------------------------------------- train

@@ -105,13 +105,13 @@ def _stop_resource_tracker() -> None:
 
 
 def cmd_serve(a) -> int:
+    from sim.objects import ObjectFileError
     from studio.api import create_api
     from studio.app import StudioApp, StudioConfig
     from studio.cli.common import die as _die
     from studio.errors import StudioError
     from studio.security import OriginPolicy
     from studio.store import Store
-    from sim.objects import ObjectFileError
 
     logging.basicConfig(level=logging.INFO if a.verbose else logging.WARNING,
                         format="%(asctime)s %(name)s %(levelname)s %(message)s")
