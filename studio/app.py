@@ -451,7 +451,7 @@ class StudioApp:
 
     # ================================================================== ops
     def _register_ops(self) -> None:
-        self._ops["state"] = read_only(lambda app: app.snapshot())
+        self._ops["state"] = read_only(StudioApp.snapshot)
         self._ops["attach"] = read_only(StudioApp._op_attach)
         for mod in OP_MODULES:
             for name, spec in mod.OPS.items():

@@ -185,8 +185,7 @@ def rollout_step(app) -> None:
 OPS = {
     "insert": CommandSpec(insert, rec_ok=False, what="start an insertion"),
     "run_stop": CommandSpec(run_stop, stop=True),
-    "save_to_rerun": read_only(lambda app, **kw: rollout_live.save_run_rrd(app, **kw),
-                               what="save the insertion to rerun"),
+    "save_to_rerun": read_only(rollout_live.save_run_rrd, what="save the insertion to rerun"),
     "policy_ready": read_only(policy_ready),
     "load_policy": read_only(load_policy),
 }

@@ -23,7 +23,7 @@ import httpx
 import numpy as np
 import pytest
 
-from tools.studio_server import CHROMIUM_ARGS, free_port
+from tools.studio_server import CHROMIUM_ARGS, dismiss_webgl_notice, free_port
 
 pytest.importorskip("playwright.sync_api")
 if not Path("/usr/bin/chromium").exists():
@@ -103,9 +103,7 @@ def page(studio):
         pg.goto(studio.page)
         pg.get_by_role("tab", name="Goal", exact=True).wait_for(timeout=120_000)
         time.sleep(2)
-        pg.evaluate("""() => { for (const e of document.querySelectorAll('div')) {
-            if (e.textContent.startsWith('Software WebGL') && e.querySelector('button')) {
-                e.querySelector('button').click(); return; } } }""")
+        dismiss_webgl_notice(pg)
         yield pg
         b.close()
 
