@@ -286,7 +286,7 @@ def collect_sweep(wc: Workcell, out_dir: str | Path, n_samples: int, goal: GoalR
 # ------------------------------------------------------------------------ wiggle
 def scripted_wiggle(goal: np.ndarray, top_z: float, depth: float, rng: np.random.Generator,
                     region: WiggleRegion | None = None, rub_power: float = 2.0,
-                    lift_to_move: bool = False) -> Iterator[np.ndarray]:
+                    lift_to_move: bool = False, symmetry: int = 1) -> Iterator[np.ndarray]:
     """An endless stream of erratic operator targets near the goal, one per control tick.
 
     Gestures of 0.2-1.0 s each aim at a random offset (|offset| ~ 1 cm * u^rub_power:
@@ -298,6 +298,8 @@ def scripted_wiggle(goal: np.ndarray, top_z: float, depth: float, rng: np.random
     stays in it, pressed against the wall, through every later rubbing gesture until one
     of the occasional lifting ones: 80 % of the frames lie within 3 mm of the axis, and few
     show the plug resting on the top face well off the hole.
+    symmetry: the plug's order n; a round plug (0) goes in at any yaw, so every gesture,
+    the ones into the hole too, takes a yaw offset uniform within +-region.round_yaw_rad.
     """
     region = region or WiggleRegion()
     g = np.asarray(goal, dtype=float)
@@ -307,7 +309,10 @@ def scripted_wiggle(goal: np.ndarray, top_z: float, depth: float, rng: np.random
         r = 0.0005 * rng.uniform(0, 1) ** 2 if near else region.xy_m * 0.9 * rng.uniform(0, 1) ** rub_power
         a = rng.uniform(-math.pi, math.pi)
         off = np.array([r * math.cos(a), r * math.sin(a)])
-        yaw = rng.normal(0.0, math.radians(0.5)) if near else rng.uniform(-region.yaw_rad, region.yaw_rad)
+        if symmetry == 0:
+            yaw = rng.uniform(-region.round_yaw_rad, region.round_yaw_rad)
+        else:
+            yaw = rng.normal(0.0, math.radians(0.5)) if near else rng.uniform(-region.yaw_rad, region.yaw_rad)
         # Mostly pressing down (on the top face, on the chamfer, or to the hole floor);
         # now and then lifting clear so the plug comes out and is pushed in again.
         z = top_z + rng.uniform(0.001, 0.004) if rng.uniform() < 0.15 else top_z - rng.uniform(0.1, 1.2) * depth
@@ -352,7 +357,8 @@ def collect_wiggle(wc: Workcell, out_dir: str | Path, n_samples: int, goal: Goal
     col.resync()
     stream = targets if targets is not None else scripted_wiggle(g, top_z, depth, rng, region,
                                                                  rub_power=cfg.wiggle_rub_power,
-                                                                 lift_to_move=cfg.wiggle_lift_to_move)
+                                                                 lift_to_move=cfg.wiggle_lift_to_move,
+                                                                 symmetry=wc.symmetry)
     contact = 0
     ticks = 0
     try:

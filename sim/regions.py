@@ -62,3 +62,13 @@ class WiggleRegion:
     # +-15 deg: the first generalist, trained on wiggle yaw with sigma ~3 deg, learned
     # "yaw ~ 0 near the socket" and failed held-out objects 6-19 deg off (docs/RESULTS.md).
     yaw_rad: float = math.radians(15.0)
+    # A round plug (symmetry 0) keeps the yaw it started with: its Δψ is 0, so the
+    # controller never turns it and it meets the socket at the start's yaw offset (SPEC §7:
+    # up to 40 deg). Its wiggle, into the hole too, spans that range and a margin; the
+    # held-out round failures of the session-8 generalist were the trials started > 30 deg
+    # off, beyond the +-15 deg it had seen in contact (docs/RESULTS.md).
+    round_yaw_rad: float = math.radians(45.0)
+
+    def yaw_limit(self, symmetry: int) -> float:
+        """Largest |yaw offset| (rad) from the goal in this region for symmetry order n."""
+        return self.round_yaw_rad if symmetry == 0 else self.yaw_rad

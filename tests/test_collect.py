@@ -142,6 +142,29 @@ def test_wiggle_lift_and_rub_power_put_more_frames_on_the_top_face(scene, tmp_pa
         CollectConfig(wiggle_rub_power=9.0)
 
 
+def test_round_plug_wiggles_at_the_yaw_offsets_the_controller_brings_it_in_at(scene, tmp_path):
+    """A round plug's Δψ is 0, so the controller never turns it: it reaches the socket at
+    its start's yaw offset (up to 40 deg). Its wiggle, into the hole too, spans that range;
+    a keyed plug's stays within +-15 deg of the goal."""
+    wc_round = Workcell(resolve_object("round-1"))
+    rng = np.random.default_rng(4)
+    wc_round.randomize(rng)
+    goal_round = register_auto(wc_round, rng)
+    yaw_deg = {}
+    for name, (wc, goal) in (("round-1", (wc_round, goal_round)), ("rectangle", scene)):
+        out = tmp_path / name
+        collect_wiggle(wc, out, 300, goal, seed=6)
+        tcp = np.concatenate([r.T_world_tcp for r in _read_all(out)])
+        off = tcp - np.asarray(goal.p_goal)
+        in_hole = off[:, 2] < float(wc.socket_pose[2]) - goal.p_goal[2] - 0.002
+        yaw_deg[name] = (np.degrees(np.abs(off[:, 3])), in_hole)
+    y, in_hole = yaw_deg["round-1"]
+    assert y.max() > 30.0 and y.max() < 47.0, y.max()
+    assert (y[in_hole] > 20.0).sum() > 10, "the round plug goes into the hole at large yaw offsets too"
+    y, _ = yaw_deg["rectangle"]
+    assert y.max() < 16.5, y.max()
+
+
 def _socket_centroid(wc, cam):
     r = mujoco.Renderer(wc.model, 96, 96)
     r.enable_segmentation_rendering()
