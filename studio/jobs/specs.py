@@ -45,6 +45,9 @@ Name = Annotated[str, Field(pattern=rf"^{NAME_PATTERN}$", description=NAME_PATTE
 Seed = Annotated[int, Field(ge=0, le=2**31 - 1)]
 # Torch threads of a job: 1 by default, so the live simulation keeps a core to itself.
 Threads = Annotated[int, Field(ge=1, le=64, description="torch CPU threads (1 leaves the live sim a core)")]
+# Worker processes of an eval / sweep job (data.workers): 1 runs in the job's own process
+# (no Ray); N > 1 adds a local Ray cluster of N - 1 actors, each at the job's low CPU priority.
+Workers = Annotated[int, Field(ge=1, le=8, description="worker processes (1: the job's own process, no Ray)")]
 
 
 def _f(default, lo: float, hi: float, **kw):
@@ -61,6 +64,7 @@ class SweepParams(_Params):
     dataset: Name | None = Field(None, description="default: the object's name")
     hz: float = _f(CollectConfig.hz, 1.0, 60.0)
     shuffle_every: int = Field(CollectConfig.shuffle_every, ge=1, le=1000)
+    workers: Workers = 1
 
 
 # The studio's quick training (a click trains in about a minute on 2 cores): fewer steps,
@@ -120,6 +124,7 @@ class EvalParams(_Params):
         None, description="default: [object]")
     checkpoint: Name | None = Field(None, description="default: the loaded policy, else generalist; none for oracle")
     threads: Threads = 1
+    workers: Workers = 1
 
 
 @dataclass
@@ -195,15 +200,27 @@ def _checkpoint_finish(app, out: str, overwrite: bool, load_after: bool):
     return finish
 
 
+def _check_workers(kind: str, workers: int) -> None:
+    """A bad $STUDIO_RAY_ADDRESS is the studio's setting, not the request's: say which."""
+    from data.workers import check_workers
+
+    try:
+        check_workers(workers, tasks.ray_address(workers))
+    except ValueError as e:
+        raise BadRequest(f"{kind}.workers: ${tasks.RAY_ADDRESS_ENV} of the studio: {e}") from None
+
+
 def _prep_sweep(app, p: SweepParams) -> Prepared:
+    _check_workers("sweep", p.workers)
     snap = app.call("snapshot_scene")
     clean = {"samples": p.samples, "seed": snap["seed"] if p.seed is None else p.seed,
              "dataset": p.dataset or check_name(snap["object"], "sweep.dataset"), "hz": p.hz,
-             "shuffle_every": p.shuffle_every}
+             "shuffle_every": p.shuffle_every, "workers": p.workers}
     if snap["goal"] is None:
         raise Conflict("register a goal first (POST /api/goal): the sweep samples poses around it")
     out = app.store.dataset_dir(clean["dataset"], create=True)
-    return Prepared({**clean, "object": snap["object"]}, {"params": clean, "snapshot": snap, "out_dir": str(out)})
+    return Prepared({**clean, "object": snap["object"]}, {"params": clean, "snapshot": snap, "out_dir": str(out),
+                                                          "work_dir": None})
 
 
 def _prep_train(app, p: TrainParams) -> Prepared:
@@ -241,13 +258,14 @@ def _prep_finetune(app, p: FinetuneParams) -> Prepared:
 
 
 def _prep_eval(app, p: EvalParams) -> Prepared:
+    _check_workers("eval", p.workers)
     obj = app.snapshot().get("object")
     objects = _names(p.objects, obj)
     checkpoint = p.checkpoint
     if p.controller != "oracle":
         checkpoint = checkpoint or _default_ckpt(app)
     clean = {"controller": p.controller, "trials": p.trials, "seed": p.seed, "objects": objects,
-             "threads": p.threads, "checkpoint": checkpoint}
+             "threads": p.threads, "checkpoint": checkpoint, "workers": p.workers}
     specs = [app.store.resolve_object(o) for o in objects]
     ckpt = str(app.store.checkpoint_path(checkpoint)) if p.controller != "oracle" else None
     return Prepared(clean, {"params": clean, "objects": [_obj(s) for s in specs], "checkpoint": ckpt})

@@ -10,9 +10,25 @@ when the job succeeded (`studio.store.Store.promote_checkpoint`).
 A payload with ``resume: true`` continues an earlier job of the same payload
 (`studio.jobs.specs.resume_job`): the sweep collects only what its tagged episodes lack, the
 training continues from the state saved next to the staged checkpoint.
+
+Workers (``params.workers`` of an eval or a sweep, default 1): 1 is the in-process path;
+N > 1 spreads the units over this process and N - 1 actors of a local Ray cluster
+(`data.workers.map_units`), which inherit this process's low CPU priority. An eval's units
+are its (object, trial)s, each worker loading the checkpoint itself (`PredictorSpec`); a
+sweep's are N slices of its samples in the same scene, each with its own seed
+(`sweep_units`). Sweep units report progress and see the cancel through small files in a
+fresh folder of the job's own folder. With ``$STUDIO_RAY_ADDRESS`` set in the studio's
+environment (`RAY_ADDRESS_ENV`), a job of N > 1 workers runs its units on N actors of that
+cluster instead (its nodes must share the studio's data folder, and run at the priority
+the cluster was started with).
 """
 from __future__ import annotations
 
+import os
+import shutil
+import tempfile
+import threading
+import time
 from pathlib import Path
 
 import numpy as np
@@ -72,10 +88,128 @@ def tagged_samples(out_dir, object_name: str, tag: str) -> tuple[int, int]:
     return n, files
 
 
+RAY_ADDRESS_ENV = "STUDIO_RAY_ADDRESS"
+
+
+def ray_address(workers: int) -> str | None:
+    """The Ray cluster a job of `workers` joins: ``$STUDIO_RAY_ADDRESS`` when workers > 1,
+    else None (one worker runs in the job's process; N > 1 start a local cluster)."""
+    return (os.environ.get(RAY_ADDRESS_ENV) or None) if workers > 1 else None
+
+
+SWEEP_POLL_S = 0.5      # how often sweep units write their count and look for the cancel
+
+
+def sweep_unit_seed(seed: int, k: int) -> int:
+    """The seed of unit k of a sweep on several workers: its own stream drawn from (seed, k),
+    so the units sample different targets and name different episode files."""
+    return int(np.random.SeedSequence([seed, k]).generate_state(1)[0] % 2**31)
+
+
+def sweep_units(samples: int, seed: int, workers: int) -> list[tuple[int, int, int]]:
+    """The units of a sweep of `samples` over `workers`: [(k, samples_k, seed_k)], the
+    samples split as evenly as they go (never a unit of 0 samples)."""
+    m = max(1, min(workers, samples))
+    return [(k, samples // m + (k < samples % m), sweep_unit_seed(seed, k)) for k in range(m)]
+
+
+class _FlagFile:
+    """A cancel event for a sweep unit in another process: set once `path` exists (looked
+    at every SWEEP_POLL_S at most; collect_sweep asks once per target)."""
+
+    def __init__(self, path: Path):
+        self.path, self._next, self._set = path, 0.0, False
+
+    def is_set(self) -> bool:
+        now = time.monotonic()
+        if not self._set and now >= self._next:
+            self._next = now + SWEEP_POLL_S
+            self._set = self.path.exists()
+        return self._set
+
+
+def _sweep_unit_setup(snapshot: dict, cfg_kw: dict, out_dir: str, control_dir: str) -> dict:
+    return {"snapshot": snapshot, "cfg_kw": cfg_kw, "out_dir": out_dir, "control": Path(control_dir)}
+
+
+def _sweep_unit(state: dict, unit: tuple[int, int, int]) -> dict:
+    """One sweep unit on a worker: a fresh workcell of the snapshot's scene, `samples_k`
+    samples from seed_k; its count goes to ``control/unit-k.json`` as it grows."""
+    from data.collect import CollectConfig, collect_sweep
+    from sim.files import atomic_write_json
+
+    k, n, seed = unit
+    ctl = state["control"]
+    count = ctl / f"unit-{k}.json"
+    last = [0.0]
+
+    def prog(done, total, info):
+        if time.monotonic() - last[0] >= SWEEP_POLL_S:
+            last[0] = time.monotonic()
+            atomic_write_json(count, {"samples": int(done)})
+
+    wc, spec, goal = workcell_from_snapshot(state["snapshot"])
+    try:
+        res = collect_sweep(wc, state["out_dir"], n, goal, seed=seed, cfg=CollectConfig(**state["cfg_kw"]),
+                            cancel=_FlagFile(ctl / "cancel"), progress=prog)
+    finally:
+        wc.close()
+    atomic_write_json(count, {"samples": int(res["samples"])})
+    return res
+
+
+def _unit_count(path: Path) -> int:
+    import json
+
+    try:
+        return int(json.loads(path.read_text())["samples"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return 0            # not written yet
+
+
+def _sweep_on_workers(payload: dict, cfg_kw: dict, left: int, seed: int, before: int, total: int, workers: int,
+                      progress, cancel) -> dict:
+    """`left` samples of the sweep over `workers` units (map_units); the merged result."""
+    from data.workers import map_units
+
+    units = sweep_units(left, seed, workers)
+    # the job's folder (a record from before it had one: the temp folder, fine for local workers)
+    ctl = Path(tempfile.mkdtemp(prefix="sweep-units-", dir=payload.get("work_dir") or None))
+    finished = threading.Event()
+
+    def watch():
+        # progress from the units' counts, and the cancel passed on to every unit
+        while not finished.wait(SWEEP_POLL_S):
+            if cancel.is_set():
+                (ctl / "cancel").touch()
+            n = sum(_unit_count(ctl / f"unit-{k}.json") for k, _, _ in units)
+            progress(before + n, total, "sweep", workers=workers)
+
+    watcher = threading.Thread(target=watch, name="sweep-units-watch", daemon=True)
+    watcher.start()
+    try:
+        out = map_units(_sweep_unit_setup, (payload["snapshot"], cfg_kw, payload["out_dir"], str(ctl)), _sweep_unit,
+                        units, workers=workers, address=ray_address(workers), cancel=cancel,
+                        label=lambda u: f"sweep unit {u[0]} ({u[1]} samples, seed {u[2]})")
+    finally:
+        finished.set()
+        watcher.join()
+        shutil.rmtree(ctl, ignore_errors=True)
+    got = [r for r in out if r is not None]
+    res = {"kind": "sweep", **{key: sum(r[key] for r in got) for key in ("samples", "targets", "rejected_in_contact",
+                                                                          "divergences")},
+           "files": [f for r in got for f in r["files"]], "cancelled": bool(cancel.is_set()),
+           "sim_time_s": round(sum(r["sim_time_s"] for r in got), 2), "workers": workers,
+           "units": [{"seed": u[2], "samples_asked": u[1], "samples": None if r is None else r["samples"]}
+                     for u, r in zip(units, out)]}
+    return res
+
+
 def sweep(payload: dict, progress, cancel) -> dict:
     from data.collect import CollectConfig, collect_sweep
 
     p = payload["params"]
+    workers = int(p.get("workers", 1))     # a payload recorded before the param ran on one
     tag = payload.get("job_tag")
     total, seed, before, before_files = p["samples"], p["seed"], 0, 0
     if payload.get("resume") and tag:
@@ -89,15 +223,19 @@ def sweep(payload: dict, progress, cancel) -> dict:
     if left <= 0:
         return {"kind": "sweep", "samples": before, "resumed_from": before, "files": [], "dataset": p["dataset"],
                 "cancelled": False, "targets": 0}
-    wc, spec, goal = workcell_from_snapshot(payload["snapshot"])
-    try:
-        cfg = CollectConfig(hz=p["hz"], shuffle_every=p["shuffle_every"],
-                            tags=["studio-sweep"] + ([tag] if tag else []))
-        progress(before, total, "sweep")
-        res = collect_sweep(wc, payload["out_dir"], left, goal, seed=seed, cfg=cfg, cancel=cancel,
-                            progress=lambda d, t, info: progress(before + d, total, "sweep", **info))
-    finally:
-        wc.close()
+    cfg_kw = {"hz": p["hz"], "shuffle_every": p["shuffle_every"], "tags": ["studio-sweep"] + ([tag] if tag else [])}
+    if workers > 1:
+        progress(before, total, "sweep", workers=workers)
+        res = _sweep_on_workers(payload, cfg_kw, left, seed, before, total, workers, progress, cancel)
+    else:
+        wc, spec, goal = workcell_from_snapshot(payload["snapshot"])
+        try:
+            cfg = CollectConfig(**cfg_kw)
+            progress(before, total, "sweep")
+            res = collect_sweep(wc, payload["out_dir"], left, goal, seed=seed, cfg=cfg, cancel=cancel,
+                                progress=lambda d, t, info: progress(before + d, total, "sweep", **info))
+        finally:
+            wc.close()
     res["files"] = [Path(f).name for f in res["files"]]
     res["dataset"] = p["dataset"]
     if payload.get("resume"):
@@ -148,14 +286,23 @@ def finetune(payload: dict, progress, cancel) -> dict:
 
 
 def evaluate(payload: dict, progress, cancel) -> dict:
-    from sim.objects import parse_object
-    from policy.evaluate import run_eval
-
     p = payload["params"]
+    workers = int(p.get("workers", 1))     # a job recorded before the param ran on one
+    if workers > 1:
+        from data.workers import prestart
+
+        prestart(workers, ray_address(workers))     # a local cluster comes up while torch loads
+    from sim.objects import parse_object
+    from policy.evaluate import PredictorSpec, run_eval
+
     _threads(p["threads"])
     specs = [parse_object(o["toml"], path=o["path"] or "<studio>", split=o["split"]) for o in payload["objects"]]
-    predictor = None
-    if payload["checkpoint"] is not None:
+    predictor = pspec = None
+    if payload["checkpoint"] is not None and workers > 1:
+        # every worker, this process included, loads the checkpoint itself; each trial reseeds
+        # its sampler from (seed, object, trial), so the results equal the one-worker path's
+        pspec = PredictorSpec(payload["checkpoint"])
+    elif payload["checkpoint"] is not None:
         from policy.checkpoint import load_checkpoint
         from policy.rollout import PolicyPredictor
 
@@ -170,7 +317,8 @@ def evaluate(payload: dict, progress, cancel) -> dict:
         progress(done[0], total, "eval", object=name, success=bool(s["success"]))
 
     rows, trials = run_eval(specs, p["trials"], controller=p["controller"], predictor=predictor, seed=p["seed"],
-                            on_trial=on_trial, cancel=cancel)
+                            on_trial=on_trial, cancel=cancel, workers=workers, address=ray_address(workers),
+                            predictor_spec=pspec)
     n = sum(r["trials"] for r in rows)
     succ = sum(r["successes"] for r in rows)
     return {"objects": rows, "trials": n, "successes": succ, "success_rate": round(succ / n, 4) if n else 0.0,
