@@ -6,7 +6,8 @@ The index is a cache plus the user's edits; the MCAP files stay the truth for sa
   ``quarantine/`` and dot-dirs), adds new files, rescans changed ones (size / mtime) and drops
   removed ones. Each row caches the episode's `SampleTable` (offsets + labels), so opening
   a dataset never rescans unchanged files.
-- Edits that live only in the index: tags (beyond the file's own ``meta.tags``), soft
+- Edits that live only in the index: tags (beyond the file's own ``meta.tags``; every tag
+  edit is one batch that `undo_tags()` reverts, the last `TAG_UNDO_KEEP` are kept), soft
   delete (file moved to ``DIR/.trash/``, restorable), a goal override per episode
   (re-registration: labels are recomputed from the new goal; files are not rewritten), and
   a success / failure label override (the file's own label, format_version 2, is the default).
@@ -35,6 +36,8 @@ TRASH_DIR = ".trash"
 SCHEMA_VERSION = 2
 #: `episodes(outcome=...)` value selecting episodes without a label.
 UNLABELLED = "unlabelled"
+#: how many tag-edit batches `DatasetIndex.undo_tags` can walk back
+TAG_UNDO_KEEP = 50
 
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS info(key TEXT PRIMARY KEY, value TEXT);
@@ -63,6 +66,12 @@ CREATE TABLE IF NOT EXISTS goal_overrides(
     episode_id TEXT PRIMARY KEY, p_goal TEXT NOT NULL, note TEXT, set_unix REAL NOT NULL);
 CREATE TABLE IF NOT EXISTS outcome_overrides(   -- outcome NULL: the user cleared the file's label
     episode_id TEXT PRIMARY KEY, outcome TEXT, note TEXT, set_unix REAL NOT NULL);
+CREATE TABLE IF NOT EXISTS tag_undo(     -- each tag edit's previous state, for undo_tags()
+    batch INTEGER NOT NULL, episode_id TEXT NOT NULL, tag TEXT NOT NULL,
+    source TEXT,                       -- the tag's source before the edit ('file' | 'user'), NULL: absent
+    removed INTEGER NOT NULL,          -- it was in tags_removed before the edit
+    note TEXT, set_unix REAL NOT NULL,
+    PRIMARY KEY(batch, episode_id, tag));
 CREATE INDEX IF NOT EXISTS episodes_object ON episodes(object);
 CREATE INDEX IF NOT EXISTS tags_tag ON tags(tag);
 """
@@ -408,27 +417,71 @@ class DatasetIndex:
                 raise ValueError(f"episode {eid} is not deleted")
 
     # -- tags -----------------------------------------------------------------------------
-    def tag(self, ids, *tags: str) -> None:
-        """Add tags to episodes. ids: one id or a list."""
-        self._edit_tags(ids, tags, ("INSERT OR IGNORE INTO tags VALUES(?,?,'user')",
-                                    "DELETE FROM tags_removed WHERE episode_id=? AND tag=?"))
+    def tag(self, ids, *tags: str, note: str = "") -> int:
+        """Add tags to episodes. ids: one id or a list. Returns the undo batch (`undo_tags`)."""
+        return self.edit_tags(ids, add=tags, note=note)
 
-    def untag(self, ids, *tags: str) -> None:
-        """Remove tags (also the file's own tags: remembered so a rescan keeps them off)."""
-        self._edit_tags(ids, tags, ("DELETE FROM tags WHERE episode_id=? AND tag=?",
-                                    "INSERT OR IGNORE INTO tags_removed VALUES(?,?)"))
+    def untag(self, ids, *tags: str, note: str = "") -> int:
+        """Remove tags (also the file's own tags: remembered so a rescan keeps them off).
+        Returns the undo batch (`undo_tags`)."""
+        return self.edit_tags(ids, remove=tags, note=note)
 
-    def _edit_tags(self, ids, tags, statements: tuple[str, ...]) -> None:
-        """Run each statement with (episode id, tag) for every pair, in one transaction."""
+    def edit_tags(self, ids, add=(), remove=(), note: str = "") -> int:
+        """Add and remove tags of episodes in one transaction, recorded as one undo batch
+        (each (episode, tag)'s previous state). Returns the batch number for `undo_tags`."""
         ids = _ids(ids)
-        tags = self._check_tags(tags)
+        add, remove = ([v] if isinstance(v, str) else v for v in (add, remove))
+        add = self._check_tags(add) if add else []
+        remove = self._check_tags(remove) if remove else []
+        if not add and not remove:
+            raise ValueError("no tag given")
+        both = sorted(set(add) & set(remove))
+        if both:
+            raise ValueError(f"tags both added and removed: {both}")
         self._require(ids)
-        with self._db:
-            self._db.execute("BEGIN")
+        db = self._db
+        with db:
+            db.execute("BEGIN")
+            batch = db.execute("SELECT COALESCE(MAX(batch), 0) + 1 FROM tag_undo").fetchone()[0]
+            now = time.time()
             for eid in ids:
-                for t in tags:
-                    for sql in statements:
-                        self._db.execute(sql, (eid, t))
+                for tags, sqls in ((add, self._TAG_ADD), (remove, self._TAG_REMOVE)):
+                    for t in tags:
+                        src = db.execute("SELECT source FROM tags WHERE episode_id=? AND tag=?", (eid, t)).fetchone()
+                        rem = db.execute("SELECT 1 FROM tags_removed WHERE episode_id=? AND tag=?", (eid, t)).fetchone()
+                        db.execute("INSERT OR IGNORE INTO tag_undo VALUES(?,?,?,?,?,?,?)",
+                                   (batch, eid, t, None if src is None else src[0], int(rem is not None), str(note), now))
+                        for sql in sqls:
+                            db.execute(sql, (eid, t))
+            db.execute("DELETE FROM tag_undo WHERE batch <= ?", (batch - TAG_UNDO_KEEP,))
+        return int(batch)
+
+    _TAG_ADD = ("INSERT OR IGNORE INTO tags VALUES(?,?,'user')", "DELETE FROM tags_removed WHERE episode_id=? AND tag=?")
+    _TAG_REMOVE = ("DELETE FROM tags WHERE episode_id=? AND tag=?", "INSERT OR IGNORE INTO tags_removed VALUES(?,?)")
+
+    def undo_tags(self) -> dict:
+        """Revert the most recent tag edit (`tag` / `untag` / `edit_tags` batch): every
+        (episode, tag) it touched back to its state before. Returns {"batch", "episodes",
+        "note"} ({} when there is nothing to undo)."""
+        db = self._db
+        with db:
+            db.execute("BEGIN")
+            b = db.execute("SELECT MAX(batch) FROM tag_undo").fetchone()[0]
+            if b is None:
+                return {}
+            rows = db.execute("SELECT episode_id, tag, source, removed, note FROM tag_undo WHERE batch=? "
+                              "ORDER BY rowid", (b,)).fetchall()
+            for eid, t, src, removed, _ in rows:
+                db.execute("DELETE FROM tags WHERE episode_id=? AND tag=?", (eid, t))
+                db.execute("DELETE FROM tags_removed WHERE episode_id=? AND tag=?", (eid, t))
+                if db.execute("SELECT 1 FROM episodes WHERE episode_id=?", (eid,)).fetchone() is None:
+                    continue                   # purged since: nothing to restore
+                if src is not None:
+                    db.execute("INSERT INTO tags VALUES(?,?,?)", (eid, t, src))
+                if removed:
+                    db.execute("INSERT INTO tags_removed VALUES(?,?)", (eid, t))
+            db.execute("DELETE FROM tag_undo WHERE batch=?", (b,))
+        return {"batch": int(b), "episodes": list(dict.fromkeys(r[0] for r in rows)), "note": rows[0][4] if rows else ""}
 
     @staticmethod
     def _check_tags(tags) -> list[str]:

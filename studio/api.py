@@ -127,6 +127,10 @@ class TagReq(_Req):
     remove: Annotated[list[Tag], Field(max_length=16)] = []
 
 
+class TagFlaggedReq(_Req):
+    tag: Tag = "bad"
+
+
 class DeleteReq(_Req):
     episodes: Annotated[list[Annotated[str, Field(pattern=r"^[0-9a-fA-F-]{1,64}$")]], Field(min_length=1, max_length=1000)]
 
@@ -586,6 +590,22 @@ def _datasets(app: StudioApp, call) -> APIRouter:
     def tag(name: DatasetName, episode: EpisodeId, req: TagReq) -> dict:
         """Add / remove tags (e.g. good, bad)."""
         return call("ds_tag", dataset=name, episode=episode, add=req.add, remove=req.remove)
+
+    @r.post("/api/datasets/{name}/tag-flagged", responses=errors(400, 404, 409, 422))
+    def tag_flagged(name: DatasetName, req: TagFlaggedReq) -> dict:
+        """Tag every episode the quality check flags (default "bad"), as one tag change that
+        POST .../tags/undo reverts; 409 while the background check is still running."""
+        return call("ds_tag_flagged", dataset=name, tag=req.tag)
+
+    @r.post("/api/datasets/{name}/tags/undo", responses=errors(404, 409, 422))
+    def tags_undo(name: DatasetName) -> dict:
+        """Revert the last tag change of the dataset (a tag edit or a tag-flagged)."""
+        return call("ds_tags_undo", dataset=name)
+
+    @r.get("/api/datasets/{name}/episodes/{episode}/delta_p", responses=errors(404, 422))
+    def delta_p(name: DatasetName, episode: EpisodeId) -> dict:
+        """Δp of every sample against time (mm / deg, TCP yaw frame, the effective goal)."""
+        return call("ds_delta_p", dataset=name, episode=episode)
 
     @r.post("/api/datasets/{name}/delete", responses=errors(400, 404, 409, 422))
     def delete(name: DatasetName, req: DeleteReq) -> dict:

@@ -32,11 +32,9 @@ def _index(app, dataset: str):
 
 
 def _row_dict(r) -> dict:
-    return {"id": r.episode_id, "file": r.relpath, "object": r.object, "kind": r.kind, "split": r.split,
-            "samples": r.samples, "duration_s": round(r.duration, 3), "hz": r.hz, "tags": r.tags,
-            "deleted": r.deleted, "created": r.created, "relabelled": r.goal_override is not None,
-            "outcome": getattr(r, "outcome", None),
-            "p_goal": [float(x) for x in r.p_goal]}
+    from data.curation import episode_dict
+
+    return episode_dict(r)
 
 
 def _ids(episodes, what="episodes") -> list[str]:
@@ -120,11 +118,22 @@ def ds_tag(app, dataset: str, episode: str, add=None, remove=None) -> dict:
         row = _known(idx, episode)
         if row.deleted:
             raise Conflict(f"episode {episode} is deleted; undo first")
-        if add:
-            idx.tag(episode, *add)
-        if remove:
-            idx.untag(episode, *remove)
+        if add or remove:
+            try:
+                idx.edit_tags(episode, add=add, remove=remove, note="studio page")
+            except ValueError as e:
+                raise BadRequest(str(e)) from None
         return _row_dict(idx.get(episode))
+
+
+def ds_tags_undo(app, dataset: str) -> dict:
+    """Revert the last tag change of this dataset (a tag button, `ds_tag_flagged`, or the
+    CLI's `studio dataset tag`): every tag it touched back to its previous state."""
+    with _index(app, dataset) as idx:
+        r = idx.undo_tags()
+    if not r:
+        raise Conflict(f"Nothing to undo: no tag change recorded in dataset '{dataset}'.")
+    return {"restored": r["episodes"], "note": r["note"]}
 
 
 def ds_delete(app, dataset: str, episodes) -> dict:
@@ -257,9 +266,8 @@ def ds_outcome(app, dataset: str, outcome: str | None, episode: str | None = Non
 
 
 # ------------------------------------------------------------------- browsing many episodes
-#: ds_browse's page size bounds and the flag filters beyond the check names
+#: ds_browse's largest page
 MAX_PAGE = 200
-FLAG_FILTERS = ("any", "none")
 
 
 class _Quality:
@@ -328,99 +336,91 @@ class _Quality:
 QUALITY = _Quality()
 
 
-def _opt_str(v, what: str, allowed=None):
-    if v is None or v == "":
-        return None
-    if not isinstance(v, str) or len(v) > 64:
-        raise BadRequest(f"{what} must be a short string")
-    if allowed is not None and v not in allowed:
-        raise BadRequest(f"{what} must be one of {', '.join(allowed)}; got {v!r}")
-    return v
-
-
 def ds_browse(app, dataset: str, tag: str | None = None, flag: str | None = None, outcome: str | None = None,
               kind: str | None = None, offset: int = 0, limit: int = 24, thumbs: bool = False) -> dict:
     """One page of a dataset's live episodes for a many-episode view, filtered, with their
     tags, success label, quality flags (`studio dataset check`'s, computed in the background:
     ``quality.pending`` counts those not checked yet, whose ``flags`` are None;
-    ``quality.flagged`` those with at least one flag) and a
-    thumbnail (the middle frame of wrist_a: its index, and with thumbs=True its JPEG as
-    base64; the REST route of that frame is ``thumbnail.url``).
+    ``quality.flagged`` those with at least one flag), the Δp start → end summary
+    (``delta_p``, data.curation.delta_p_summary) and a thumbnail (the middle frame of
+    wrist_a: its index, and with thumbs=True its JPEG as base64; the REST route of that frame
+    is ``thumbnail.url``).
 
+    The filters are data.curation.EpisodeFilter's (shared with `studio dataset browse`):
     tag: episodes carrying it; flag: a check name (data.quality.CHECKS, or "unreadable"),
     "any" (some flag) or "none" (checked, no flag); outcome: success | failure | unlabelled;
     kind: sweep | wiggle | rollout. offset / limit: the page (limit <= MAX_PAGE). Counts of
     tags, flags and labels are over the whole dataset, for the filter choices."""
     import base64
 
-    from data.episode import OUTCOMES
-    from data.index import UNLABELLED
-    from data.quality import CHECKS
+    from data.curation import EpisodeFilter, browse_row, facet_counts, filter_rows
 
-    tag = _opt_str(tag, "tag")
-    flag = _opt_str(flag, "flag", (*CHECKS, "unreadable", *FLAG_FILTERS))
-    outcome = _opt_str(outcome, "outcome", (*OUTCOMES, UNLABELLED))
-    kind = _opt_str(kind, "kind")
+    try:
+        flt = EpisodeFilter.of(tag=tag, flag=flag, outcome=outcome, kind=kind)
+    except ValueError as e:
+        raise BadRequest(str(e)) from None
     for v, what, hi in ((offset, "offset", 10**9), (limit, "limit", MAX_PAGE)):
         if isinstance(v, bool) or not isinstance(v, int) or not (0 if what == "offset" else 1) <= v <= hi:
             raise BadRequest(f"{what} must be an integer in [{0 if what == 'offset' else 1}, {hi}]")
     if not isinstance(thumbs, bool):
         raise BadRequest("thumbs must be true or false")
     with _index(app, dataset) as idx:
-        root = idx.root
         rows = idx.episodes()
-    quality, pending = QUALITY.get(root, rows)
-    tags: dict[str, int] = {}
-    flags: dict[str, int] = {}
-    outcomes: dict[str, int] = {}
-    n_flagged = 0
-    for r in rows:
-        for t in r.tags:
-            tags[t] = tags.get(t, 0) + 1
-        o = r.outcome or UNLABELLED
-        outcomes[o] = outcomes.get(o, 0) + 1
-        checks = {f["check"] for f in (quality.get(r.episode_id, (None,))[0] or [])}
-        n_flagged += bool(checks)
-        for c in checks:
-            flags[c] = flags.get(c, 0) + 1
-
-    def keep(r) -> bool:
-        if tag is not None and tag not in r.tags:
-            return False
-        if outcome is not None and (r.outcome or UNLABELLED) != outcome:
-            return False
-        if kind is not None and r.kind != kind:
-            return False
-        if flag is not None:
+        quality, pending = QUALITY.get(idx.root, rows)
+        checks_of = {e: {f["check"] for f in q[0]} for e, q in quality.items()}
+        facets = facet_counts(rows, checks_of)
+        hits = filter_rows(rows, flt, checks_of)
+        page = []
+        for r in hits[offset:offset + limit]:
             q = quality.get(r.episode_id)
-            if q is None:                   # not checked yet: cannot say it matches
-                return False
-            checks = {f["check"] for f in q[0]}
-            return not checks if flag == "none" else bool(checks) if flag == "any" else flag in checks
-        return True
-
-    hits = [r for r in rows if keep(r)]
-    page = []
-    for r in hits[offset:offset + limit]:
-        e = _row_dict(r)
-        q = quality.get(r.episode_id)
-        e["flags"] = None if q is None else [
-            {"check": f["check"], "frames": f["frames"], "n_frames": len(f["frames"]), "detail": f["detail"],
-             "commands": f["commands"]} for f in q[0]]
-        th = None if q is None else q[1]
-        if th is not None:
-            e["thumbnail"] = {"index": th[0], "cam": 0,
-                              "url": f"/api/datasets/{dataset}/episodes/{r.episode_id}/frames/{th[0]}/0.jpg"}
-            if thumbs:
-                e["thumbnail"]["jpeg_b64"] = base64.b64encode(th[1]).decode()
-        else:
-            e["thumbnail"] = None
-        page.append(e)
+            e = browse_row(idx, r, None if q is None else q[0])
+            th = None if q is None else q[1]
+            if th is not None:
+                e["thumbnail"] = {"index": th[0], "cam": 0,
+                                  "url": f"/api/datasets/{dataset}/episodes/{r.episode_id}/frames/{th[0]}/0.jpg"}
+                if thumbs:
+                    e["thumbnail"]["jpeg_b64"] = base64.b64encode(th[1]).decode()
+            else:
+                e["thumbnail"] = None
+            page.append(e)
     return {"dataset": dataset, "total": len(rows), "matching": len(hits), "offset": offset, "limit": limit,
-            "episodes": page, "tags": dict(sorted(tags.items())), "flags": dict(sorted(flags.items())),
-            "outcomes": outcomes, "quality": {"checked": len(rows) - pending, "pending": pending, "flagged": n_flagged}}
+            "episodes": page, "tags": facets["tags"], "flags": facets["flags"], "outcomes": facets["outcomes"],
+            "quality": {"checked": len(rows) - pending, "pending": pending, "flagged": facets["flagged"]}}
+
+
+def ds_delta_p(app, dataset: str, episode: str) -> dict:
+    """Δp of every sample of one episode against time (data.curation.delta_p_series: TCP yaw
+    frame, the episode's effective goal): {"episode", "n", "t_s", "dx_mm", "dy_mm", "dz_mm",
+    "dpsi_deg" (lists of n), "summary" (start → end)}."""
+    from data.curation import delta_p_series, delta_p_summary
+
+    with _index(app, dataset) as idx:
+        row = _known(idx, episode)
+        s = delta_p_series(idx, row)
+    return {"episode": episode, "n": int(len(s["t_s"])), **{k: [round(float(x), 4) for x in v] for k, v in s.items()},
+            "summary": delta_p_summary(s)}
+
+
+def ds_tag_flagged(app, dataset: str, tag: str = "bad") -> dict:
+    """Tag every episode the quality check flags (the panel's "Tag flagged episodes 'bad'",
+    `studio dataset check --tag-flagged`), as one tag change `ds_tags_undo` reverts. Refused
+    (409) while the background check has not seen every episode: the set would be partial."""
+    from data.curation import check_tag, tag_flagged
+
+    try:
+        tag = check_tag(tag)
+    except ValueError as e:
+        raise BadRequest(str(e)) from None
+    with _index(app, dataset) as idx:
+        rows = idx.episodes()
+        quality, pending = QUALITY.get(idx.root, rows)
+        if pending:
+            raise Conflict(f"The quality check is still running ({pending} of {len(rows)} episodes not checked yet); "
+                           "tag the flagged episodes when it is done.")
+        return tag_flagged(idx, [f for q in quality.values() for f in q[0]], tag)
 
 
 OPS = {"ds_list": ds_list, "ds_episodes": ds_episodes, "ds_frame": ds_frame, "ds_jpeg": ds_jpeg,
        "ds_tag": ds_tag, "ds_delete": ds_delete, "ds_undo": ds_undo, "ds_relabel": ds_relabel,
-       "ds_relabel_undo": ds_relabel_undo, "ds_outcome": ds_outcome, "browse_dataset": ds_browse}
+       "ds_relabel_undo": ds_relabel_undo, "ds_outcome": ds_outcome, "browse_dataset": ds_browse,
+       "ds_delta_p": ds_delta_p, "ds_tag_flagged": ds_tag_flagged, "ds_tags_undo": ds_tags_undo}

@@ -2,8 +2,9 @@
 episodes written with the real EpisodeWriter (tags, success labels and two seeded defects),
 browsed through GET /api/datasets/{name}/browse (pages, filters, the quality flags of
 `studio dataset check`, thumbnails) and in headless Chromium (the grid, paging, a flag
-filter, the grid's selection driving the episode scrubber); and the Run panel's "Save last
-run to rerun" button writing the .rrd."""
+filter, the grid's selection driving the episode scrubber, the selected episode's Δp plot,
+the "Tag flagged episodes 'bad'" button and its undo); and the Run panel's "Save last run
+to rerun" button writing the .rrd."""
 from __future__ import annotations
 
 import base64
@@ -166,6 +167,57 @@ def test_grid_pages_and_flag_filter_in_the_page(page, api, seeded):
     until(lambda: sorted(_cards(page)) == sorted([info["short"], info["dup"]]), 30)
     _choose(page, "Flag", "all episodes")
     until(lambda: len(_cards(page)) == 24, 30)
+
+
+def _dp_chart(page):
+    """The Δx / Δy / Δz uPlot chart of the Dataset panel as the browser holds it (viser's
+    window.__viserTestpoints registry): {"n": points, "dz": Δz values} or None."""
+    return page.evaluate("""() => {
+        const u = (window.__viserTestpoints || {}).uplots || {};
+        for (const k in u) {
+            const c = u[k].chart;
+            if (c.series.some(s => s.label === 'Δx (mm)') && c.root.isConnected)
+                return {n: c.data[0].length, dz: Array.from(c.data[3]), t: Array.from(c.data[0])};
+        }
+        return null;
+    }""")
+
+
+def test_delta_p_plot_of_the_selected_episode_and_tag_flagged_button(page, api, seeded):
+    """Selecting an episode plots its Δp against time with one point per sample (the values
+    of GET .../delta_p: the stored poses against the goal); the "Tag flagged episodes 'bad'"
+    button tags exactly the flagged episodes and "Undo tag change" takes it back."""
+    from sim.pose import ominus
+
+    s, info = seeded
+    page.get_by_role("tab", name="Dataset", exact=True).click()
+    until(lambda: browse(api)["quality"]["pending"] == 0, 90)
+    _choose(page, "Flag", "duplicate_frames")       # the flagged episode alone: it is selected
+    until(lambda: _cards(page) == [info["dup"]], 30)
+    ch = until(lambda: (c := _dp_chart(page)) and c["n"] == 12 and c, 30)
+    dp = api.get(f"/api/datasets/many/episodes/{info['dup']}/delta_p").json()
+    assert dp["n"] == 12 and np.allclose(ch["dz"], dp["dz_mm"], atol=1e-3)
+    assert np.allclose(ch["t"], np.arange(12) / 10.0)
+    # the REST values are SPEC §1's Δp of the stored poses (episode 11 repeats pose 4 at 5, 6)
+    src = [4 if i in (5, 6) else i for i in range(12)]
+    want = ominus(GOAL, np.array([_pose(i) for i in src]), 2)
+    assert np.allclose(dp["dz_mm"], want[:, 2] * 1000, atol=1e-3)
+    assert np.allclose(dp["dpsi_deg"], np.degrees(want[:, 3]), atol=1e-3)
+    assert api.get(f"/api/datasets/many/episodes/{'0' * 32}/delta_p").status_code == 404
+    _choose(page, "Flag", "all episodes")
+    # one click tags the two flagged episodes "bad"; the 15 tagged before keep it
+    page.get_by_role("button", name="Tag flagged episodes 'bad'").click()
+    bad = until(lambda: (b := browse(api, tag="bad", limit=200))["matching"] == 17 and b, 30)
+    assert {info["short"], info["dup"]} <= {e["id"] for e in bad["episodes"]}
+    page.get_by_role("button", name="Undo tag change").click()
+    until(lambda: browse(api, tag="bad")["matching"] == 15, 30)
+    assert info["short"] not in {e["id"] for e in browse(api, tag="bad", limit=200)["episodes"]}
+    # the same through REST
+    r = api.post("/api/datasets/many/tag-flagged", json={"tag": "bad"})
+    assert r.status_code == 200 and sorted(r.json()["added"]) == sorted([info["short"], info["dup"]])
+    assert sorted(api.post("/api/datasets/many/tags/undo").json()["restored"]) == sorted(r.json()["flagged"])
+    assert browse(api, tag="bad")["matching"] == 15
+    assert api.post("/api/datasets/many/tag-flagged", json={"tag": ""}).status_code == 422
 
 
 def test_run_panel_saves_the_last_insertion_to_rerun(page, api, seeded):

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 
 import numpy as np
 import pytest
@@ -148,21 +149,171 @@ def test_flag_commands_run_and_deleted_episodes_are_not_checked(seeded, capsys):
         main(["dataset", "check", str(root / "missing")])
 
 
-def test_real_collected_episodes_raise_no_flags(tmp_path):
-    """The checks' thresholds against real data: a sweep and a wiggle from the simulator."""
+@pytest.fixture(scope="module")
+def collected(tmp_path_factory):
+    """A sweep and a wiggle episode collected on the real rectangle workcell, and its scene."""
     from data.collect import CollectConfig, collect_sweep, collect_wiggle
     from data.goal import register_auto
     from sim.objects import resolve_object
     from sim.workcell import Workcell
 
+    root = tmp_path_factory.mktemp("collected")
     wc = Workcell(resolve_object("rectangle"))
     goal = register_auto(wc, np.random.default_rng(0))
     cfg = CollectConfig()
-    collect_sweep(wc, tmp_path, 45, goal, seed=1, cfg=cfg)
-    collect_wiggle(wc, tmp_path, 60, goal, seed=1, cfg=cfg)
-    flags = check_dataset(tmp_path)
+    collect_sweep(wc, root, 45, goal, seed=1, cfg=cfg)
+    collect_wiggle(wc, root, 60, goal, seed=1, cfg=cfg)
+    return root, wc, goal
+
+
+def test_real_collected_episodes_raise_no_flags(collected):
+    """The checks' thresholds against real data: a sweep and a wiggle from the simulator."""
+    root = collected[0]
+    flags = check_dataset(root)
     assert flags == [], format_flags(flags)
-    with DatasetIndex(tmp_path) as ix:
+    with DatasetIndex(root) as ix:
         assert sorted(r.kind for r in ix.episodes()) == ["sweep", "wiggle"]
         with EpisodeReader(ix.episodes()[0].path) as r:
             assert len(r) > 0
+
+
+def _cli_json(capsys, *argv):
+    from studio.cli import main
+
+    capsys.readouterr()
+    assert main(list(argv)) == 0
+    return json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+
+
+def test_cli_browse_filters_a_real_dataset(collected, tmp_path, capsys):
+    """`studio dataset browse` on real collected episodes plus a real 3-sample sweep (too short):
+    one row per episode with its flags and Δp start→end, and every filter of the panel."""
+    import shutil
+
+    from data.collect import collect_sweep
+    from sim.pose import ominus
+    from studio.cli import main
+
+    src, wc, goal = collected
+    root = tmp_path / "ds"
+    shutil.copytree(src, root, ignore=shutil.ignore_patterns("index.sqlite*"))
+    collect_sweep(wc, root, 3, goal, seed=2)
+    with DatasetIndex(root) as ix:
+        rows = ix.episodes()
+        sweep, wiggle = (next(r for r in rows if r.kind == k and r.samples > 3) for k in ("sweep", "wiggle"))
+        short = next(r for r in rows if r.samples == 3)
+    d = str(root)
+    main(["dataset", "tag", d, sweep.episode_id, "--add", "good"])
+    main(["dataset", "label", d, wiggle.episode_id[:8], "--outcome", "success"])
+
+    def ids(*flt):
+        out = _cli_json(capsys, "dataset", "browse", d, "--json", *flt)
+        assert out["total"] == 3 and out["matching"] == len(out["episodes"])
+        return [e["id"] for e in out["episodes"]]
+
+    every = _cli_json(capsys, "dataset", "browse", d, "--json")["episodes"]
+    assert sorted(e["id"] for e in every) == sorted(r.episode_id for r in rows)
+    for e in every:       # the row's Δp summary is the stored poses against the goal (SPEC §1)
+        with EpisodeReader(root / e["file"]) as r:
+            dp = ominus(r.p_goal, r.T_world_tcp, r.symmetry)
+            assert e["samples"] == len(r)
+        assert e["delta_p"]["dxy_mm"] == [round(float(np.hypot(*dp[k, :2]) * 1e3), 1) for k in (0, -1)]
+        assert e["delta_p"]["dz_mm"] == [round(float(dp[k, 2] * 1e3), 1) for k in (0, -1)]
+        assert e["delta_p"]["dpsi_deg"] == [round(math.degrees(dp[k, 3]), 1) for k in (0, -1)]
+        assert e["flags"] is not None
+    assert {c["check"] for e in every for c in e["flags"]} == {"too_short"}
+    assert ids("--kind", "wiggle") == [wiggle.episode_id]
+    assert ids("--label", "success") == [wiggle.episode_id]
+    assert sorted(ids("--label", "none")) == sorted([sweep.episode_id, short.episode_id])
+    assert ids("--tag", "good") == [sweep.episode_id]
+    assert ids("--flagged") == [short.episode_id]
+    assert ids("--flag", "too_short", "--kind", "sweep") == [short.episode_id]
+    assert ids("--flag", "none", "--kind", "sweep") == [sweep.episode_id]
+    assert ids("--flagged", "--kind", "wiggle") == []
+    # the table: a header and one line per episode, its id, flags and Δp
+    capsys.readouterr()
+    assert main(["dataset", "browse", d, "--kind", "sweep"]) == 0
+    lines = capsys.readouterr().out.strip().splitlines()
+    assert len(lines) == 3 and lines[0].split()[:3] == ["id", "kind", "samples"]
+    line = next(ln for ln in lines if ln.startswith(short.episode_id[:8]))
+    assert "too_short" in line and "|Δxy|" in line and " 3 " in line
+    assert "good" in next(ln for ln in lines if ln.startswith(sweep.episode_id[:8]))
+    for bad in (["--label", "maybe"], ["--kind", "teleop"], ["--flagged", "--flag", "too_short"],
+                ["--flagged", "--no-flags"]):
+        with pytest.raises(SystemExit) as e:
+            main(["dataset", "browse", d, *bad])
+        assert e.value.code == 2
+    with pytest.raises(SystemExit):
+        main(["dataset", "browse", str(root / "missing")])
+
+
+def test_tag_flagged_tags_every_flagged_episode_and_undo_restores(seeded, capsys):
+    """`studio dataset check --tag-flagged bad` on the seeded defects: each flagged episode
+    tagged, the clean one not; `undo --tags` puts back exactly the tags before (an episode
+    already tagged bad keeps it), and each earlier tag change can be undone in turn."""
+    from data.curation import checks_by_episode
+    from studio.cli import main
+
+    root, ids = seeded
+    with DatasetIndex(root) as ix:
+        ix.tag(ids["dup"], "bad")
+        ix.tag(ids["clean"], "good")
+        before = {r.episode_id: r.tags for r in ix.episodes()}
+    flagged = set(checks_by_episode(check_dataset(root)))
+    assert flagged == set(ids.values()) - {ids["clean"]}
+    out = _cli_json(capsys, "dataset", "check", str(root), "--tag-flagged", "bad", "--json")
+    got = out["tag_flagged"]
+    assert set(got["flagged"]) == flagged and set(got["added"]) == flagged - {ids["dup"]}
+    assert {f["episode_id"] for f in out["flags"]} == flagged
+    with DatasetIndex(root) as ix:
+        after = {r.episode_id: r.tags for r in ix.episodes()}
+    assert all("bad" in after[e] for e in flagged) and after[ids["clean"]] == ["good"]
+    # the same flags through the REST / panel path's function: nothing new to add
+    from data.curation import tag_flagged
+    with DatasetIndex(root) as ix:
+        again = tag_flagged(ix, check_dataset(root))
+        assert again["added"] == [] and set(again["flagged"]) == flagged
+        ix.undo_tags()
+    assert _cli_json(capsys, "dataset", "undo", str(root), "--tags")["tags_restored"] == got["flagged"]
+    with DatasetIndex(root) as ix:
+        assert {r.episode_id: r.tags for r in ix.episodes()} == before
+    # earlier tag changes undo in turn: "good" on clean, then "bad" on dup
+    _cli_json(capsys, "dataset", "undo", str(root), "--tags")
+    assert _cli_json(capsys, "dataset", "undo", str(root), "--tags")["tags_restored"] == [ids["dup"]]
+    with DatasetIndex(root) as ix:
+        assert all(r.tags == [] for r in ix.episodes())
+        assert ix.undo_tags() == {}
+    for bad in (["--tag-flagged", " "], ["--tag-flagged", "x" * 65]):
+        with pytest.raises(SystemExit) as e:
+            main(["dataset", "check", str(root), *bad])
+        assert e.value.code == 2
+
+
+def test_undo_tags_restores_a_removed_file_tag(tmp_path):
+    """A tag written in the file, removed in the index, comes back with undo as the file's
+    (it then follows the file again across a rescan)."""
+    meta = EpisodeMeta(object_name="usb-a", symmetry=2, kind="sweep", p_goal=GOAL, T_world_socket=SOCKET, hz=10.0,
+                       image_size=(H, W), tags=["day1"])
+    with EpisodeWriter(tmp_path / "a.mcap", meta) as w:
+        for i in range(3):
+            w.add(Sample(t_sim=i / 10, T_world_tcp=sweep_pose(i), images=(img(i, 0), img(i, 1)), contact=False))
+    eid = meta.episode_id
+    with DatasetIndex(tmp_path) as ix:
+        ix.edit_tags(eid, add=["bad"], remove=["day1"])
+        assert ix.get(eid).tags == ["bad"]
+        ix.tag(eid, "day1")                     # put back by hand, then undone: off again, also after a rescan
+        ix.undo_tags()
+        st = (tmp_path / "a.mcap").stat()
+        os.utime(tmp_path / "a.mcap", ns=(st.st_atime_ns, st.st_mtime_ns + 10**9))   # the file "changed"
+        assert ix.refresh().changed == ["a.mcap"]
+        assert ix.get(eid).tags == ["bad"]
+        assert ix.undo_tags()["episodes"] == [eid]
+        assert ix.get(eid).tags == ["day1"]
+        with pytest.raises(ValueError, match="both added and removed"):
+            ix.edit_tags(eid, add=["x"], remove=["x"])
+        with pytest.raises(ValueError, match="unknown episode"):
+            ix.edit_tags("f" * 32, add=["x"])
+    with DatasetIndex(tmp_path) as ix:          # reopened: the file's tag, from the file
+        assert ix.get(eid).tags == ["day1"]
+        ix.refresh()
+        assert ix.get(eid).tags == ["day1"]

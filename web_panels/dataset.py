@@ -2,7 +2,15 @@
 samples, tags, success label, quality flags), filtered by tag, flag and label — then the
 selected episode: scrub frames (both images + labels); tag good / bad; delete with undo;
 relabel against the current goal with undo (a goal override in the index: Δp is derived
-from stored poses when read, so nothing is recollected).
+from stored poses when read, so nothing is recollected). Below the frame, the selected
+episode's Δp over time: Δx, Δy, Δz (mm) and Δψ (deg) of every sample against time (command
+`ds_delta_p`, GET /api/datasets/{name}/episodes/{id}/delta_p), two uPlot charts created once
+and updated together.
+
+"Tag flagged episodes 'bad'" tags every episode the quality check flags (command
+`ds_tag_flagged`, POST /api/datasets/{name}/tag-flagged, the CLI's `studio dataset check
+--tag-flagged bad`); "Undo tag change" reverts it, or the last tag button (POST .../tags/undo).
+The filters are data.curation.EpisodeFilter's, as in `studio dataset browse`.
 
 The grid is one page of the `browse_dataset` command (studio.ops_dataset.ds_browse, also
 GET /api/datasets/{name}/browse): the flags are `studio dataset check`'s, computed in the
@@ -19,6 +27,7 @@ import time
 
 import numpy as np
 
+from data.curation import format_delta_p_summary
 from web_panels.base import Panel, upscale
 
 BLANK = np.full((192, 192, 3), 30, np.uint8)
@@ -27,6 +36,9 @@ CHECKING_REFRESH_S = 2.0      # while quality flags are still being computed
 PAGE_SIZES = ("12", "24", "48", "96")
 ALL_TAGS, ALL_FLAGS, ALL_LABELS = "all tags", "all episodes", "all labels"
 FLAG_TEXT = {"any": "flagged (any check)", "none": "no flags"}
+BULK_TAG = "bad"
+#: the Δp-over-time charts: (series labels with their colours, y-axis label)
+DP_POS = (("Δx", "#e8590c"), ("Δy", "#2f9e44"), ("Δz", "#1c7ed6"))
 
 
 class DatasetPanel(Panel):
@@ -42,6 +54,7 @@ class DatasetPanel(Panel):
             self.per_page = g.add_dropdown("Per page", PAGE_SIZES, initial_value="24")
             self.pager = g.add_button_group("Page", ("Previous page", "Next page"))
             self.page_md = g.add_markdown("")
+            self.tag_flagged = g.add_button(f"Tag flagged episodes '{BULK_TAG}'")
             self.grid = g.add_html("")
         self.ep = g.add_dropdown("Episode", ["—"])
         self.summary = g.add_markdown("")
@@ -49,7 +62,20 @@ class DatasetPanel(Panel):
         self.img_a = g.add_image(BLANK, label="wrist_a", format="jpeg")
         self.img_b = g.add_image(BLANK, label="wrist_b", format="jpeg")
         self.labels = g.add_markdown("")
+        # Δp over time of the selected episode; blank until one is selected (the viser client
+        # breaks on zero-length uPlot data)
+        self.dp_pos = g.add_uplot(self._dp_blank(3), ({"label": "t (s)"}, *({"label": f"{n} (mm)", "stroke": c,
+                                                                          "width": 2} for n, c in DP_POS)),
+                                  title="Δp over time: Δx, Δy, Δz (mm)", height=150, padding=(8, 8, 0, 0),
+                                  axes=({"size": 24}, {"size": 48}), scales={"x": {"time": False}})
+        self.dp_yaw = g.add_uplot(self._dp_blank(1), ({"label": "t (s)"}, {"label": "Δψ (deg)", "stroke": "#7048e8",
+                                                                           "width": 2}),
+                                  title="Δψ (deg)", height=110, padding=(8, 8, 0, 0), legend={"show": False},
+                                  axes=({"size": 24}, {"size": 48}), scales={"x": {"time": False}})
+        self._dp_episode: str | None = None       # whose Δp the charts show
+        self._dp_key: tuple | None = None
         self.tags = g.add_button_group("Tag", ("good", "bad", "clear"))
+        self.tags_undo = g.add_button("Undo tag change")
         with g.add_folder("Relabel (against the current goal)", expand_by_default=True):
             self.relabel = g.add_button("Relabel this episode")
             self.relabel_all = g.add_button("Relabel all of this object")
@@ -99,6 +125,22 @@ class DatasetPanel(Panel):
             else:
                 self._tag(ev, add=[], remove=["good", "bad"])
 
+        @self.tag_flagged.on_click
+        def _(ev):
+            def ok(r):
+                n, new = len(r["flagged"]), len(r["added"])
+                self.ctx.notify(ev, f"tagged {n} flagged episode{'s' if n != 1 else ''} '{r['tag']}'",
+                                f"{new} newly tagged; Undo tag change reverts it" if n else "no episode is flagged")
+                self.reload(ev, keep_ds=True)
+            self._select_after = self._eid()
+            self.ctx.run(ev, "ds_tag_flagged", dataset=self.ds.value, tag=BULK_TAG, on_ok=ok)
+
+        @self.tags_undo.on_click
+        def _(ev):
+            self._select_after = self._eid()
+            self.ctx.run(ev, "ds_tags_undo", dataset=self.ds.value, ok_title="tag change undone",
+                         on_ok=lambda r: self.reload(ev, keep_ds=True))
+
         @self.delete.on_click
         def _(ev):
             eid = self._eid()
@@ -144,6 +186,38 @@ class DatasetPanel(Panel):
         else:
             self.ctx.notify(ev, f"relabelled {n} episode{'s' if n != 1 else ''}", "Undo relabel restores the old labels")
         self.reload(ev, keep_ds=True)
+
+    @staticmethod
+    def _dp_blank(n: int) -> tuple:
+        return (np.array([0.0, 1.0]), *(np.full(2, np.nan) for _ in range(n)))
+
+    def _show_delta_p(self, ev, e: dict | None) -> None:
+        """The charts show the Δp of episode e (a browse row); fetched again only when another
+        episode is selected or its goal (a relabel) or length changed."""
+        key = None if e is None else (self.ds.value, e["id"], tuple(e["p_goal"]), e["samples"])
+        if key == self._dp_key:
+            return
+        self._dp_key = key
+        eid = None if e is None else e["id"]
+        self._dp_episode = eid
+        if eid is None:
+            with self.ctx.server.atomic():
+                self.dp_pos.data, self.dp_yaw.data = self._dp_blank(3), self._dp_blank(1)
+            return
+
+        def got(d):
+            if d["episode"] != self._dp_episode:     # another episode was selected meanwhile
+                return
+            t = np.asarray(d["t_s"], float)
+            if t.size == 0:
+                pos, yaw = self._dp_blank(3), self._dp_blank(1)
+            else:
+                pos = (t, *(np.asarray(d[k], float) for k in ("dx_mm", "dy_mm", "dz_mm")))
+                yaw = (t, np.asarray(d["dpsi_deg"], float))
+            with self.ctx.server.atomic():
+                self.dp_pos.data, self.dp_yaw.data = pos, yaw
+
+        self.ctx.run(ev, "ds_delta_p", dataset=self.ds.value, episode=eid, on_ok=got)
 
     def _eid(self) -> str | None:
         lab = self.ep.value
@@ -266,6 +340,7 @@ class DatasetPanel(Panel):
     def _select(self, ev) -> None:
         e = self._episodes.get(self.ep.value)
         self._render_page()              # the selected card is outlined
+        self._show_delta_p(ev, e)
         if e is None:
             self.summary.content = "no episodes"
             return
@@ -276,7 +351,8 @@ class DatasetPanel(Panel):
         self.summary.content = (f"**{e['object']}** {e['kind']} · **{e['samples']}** samples · {e['duration_s']:.1f} s · "
                                 f"{e['hz']:.0f} Hz  \ntags: {', '.join(e['tags']) or '—'} · label: "
                                 f"{e.get('outcome') or 'unlabelled'}"
-                                f"{' · **relabelled**' if e['relabelled'] else ''}  \n{ftxt}  \n`{e['file']}`")
+                                f"{' · **relabelled**' if e['relabelled'] else ''}  \n{ftxt}  \n"
+                                f"Δp start→end: {format_delta_p_summary(e.get('delta_p'))}  \n`{e['file']}`")
         n = max(1, e["samples"] - 1)
         self.frame.max = n
         if self.frame.value > n:
