@@ -51,6 +51,8 @@ class SweepPanel(Panel):
         self.samples = g.add_number("Samples", 300, min=1, max=100000, step=10)
         self.seed = g.add_number("Seed (follows the scene's)", 0, min=0, max=2**31 - 1, step=1)
         self.dataset = g.add_text("Dataset (follows the object)", "")
+        # 1: the job's own process; more split the samples over Ray workers (docs/SCALE.md)
+        self.workers = g.add_number("Workers", 1, min=1, max=8, step=1)
         self.start = g.add_button("Start sweep")
         self.cancel = g.add_button("Cancel sweep", color="gray")
         self.bar = g.add_progress_bar(0.0, animated=False)
@@ -65,7 +67,8 @@ class SweepPanel(Panel):
 
         @self.start.on_click
         def _(ev):
-            params = {"samples": int(self.samples.value), "seed": int(self.seed.value)}
+            params = {"samples": int(self.samples.value), "seed": int(self.seed.value),
+                      "workers": int(self.workers.value)}
             if self.dataset.value.strip():
                 params["dataset"] = self.dataset.value.strip()
             if self.ctx.start_job(ev, "sweep", params) is not None:
