@@ -3,7 +3,8 @@ entity tree of a rollout saved with "save to rerun".
 
     .venv/bin/python tools/dataset_screenshots.py [--out docs/screenshots] [--episodes 160]
 
-Writes a dataset of short sweep episodes whose wrist views are real renders of the
+Also the selected episode's Δp-over-time charts (dataset_delta_p.png). Writes a dataset of
+short sweep episodes whose wrist views are real renders of the
 rectangle workcell (poses in the sweep box around the true goal; tags, success labels and
 two seeded defects: one too short, one with repeated frames), starts `studio serve` on it,
 captures the Dataset tab at 1440 x 900 (headless Chromium), runs one oracle insertion,
@@ -105,6 +106,13 @@ def main() -> int:
             time.sleep(2)
             pg.screenshot(path=str(out / "dataset_many.png"))
             print("saved", out / "dataset_many.png", flush=True)
+            # the selected episode's Δp over time, below its frame
+            pg.get_by_text("Δp over time", exact=False).first.scroll_into_view_if_needed()
+            pg.wait_for_function("() => Object.values((window.__viserTestpoints || {}).uplots || {}).some("
+                                 "u => u.chart.root.isConnected && u.chart.data[0].length > 2)", timeout=120_000)
+            time.sleep(2)
+            pg.screenshot(path=str(out / "dataset_delta_p.png"))
+            print("saved", out / "dataset_delta_p.png", flush=True)
             b.close()
         r = c.post("/api/run/insert", json={"controller": "oracle", "seed": 2, "speed": 0.0})
         r.raise_for_status()

@@ -37,7 +37,7 @@ PAGE_SIZES = ("12", "24", "48", "96")
 ALL_TAGS, ALL_FLAGS, ALL_LABELS = "all tags", "all episodes", "all labels"
 FLAG_TEXT = {"any": "flagged (any check)", "none": "no flags"}
 BULK_TAG = "bad"
-#: the Δp-over-time charts: (series labels with their colours, y-axis label)
+#: the position chart of the Δp-over-time plots: (series name, colour)
 DP_POS = (("Δx", "#e8590c"), ("Δy", "#2f9e44"), ("Δz", "#1c7ed6"))
 
 
@@ -66,12 +66,13 @@ class DatasetPanel(Panel):
         # breaks on zero-length uPlot data)
         self.dp_pos = g.add_uplot(self._dp_blank(3), ({"label": "t (s)"}, *({"label": f"{n} (mm)", "stroke": c,
                                                                           "width": 2} for n, c in DP_POS)),
-                                  title="Δp over time: Δx, Δy, Δz (mm)", height=150, padding=(8, 8, 0, 0),
-                                  axes=({"size": 24}, {"size": 48}), scales={"x": {"time": False}})
+                                  title="Δp over time: Δx, Δy, Δz (mm)", height=175, padding=(8, 8, 0, 0),
+                                  axes=({"size": 34}, {"size": 48}), scales={"x": {"time": False}})
         self.dp_yaw = g.add_uplot(self._dp_blank(1), ({"label": "t (s)"}, {"label": "Δψ (deg)", "stroke": "#7048e8",
                                                                            "width": 2}),
-                                  title="Δψ (deg)", height=110, padding=(8, 8, 0, 0), legend={"show": False},
-                                  axes=({"size": 24}, {"size": 48}), scales={"x": {"time": False}})
+                                  title="Δψ (deg)", height=130, padding=(8, 8, 0, 0), legend={"show": False},
+                                  axes=({"size": 40, "label": "t (s)", "labelSize": 16}, {"size": 48}),
+                                  scales={"x": {"time": False}})
         self._dp_episode: str | None = None       # whose Δp the charts show
         self._dp_key: tuple | None = None
         self.tags = g.add_button_group("Tag", ("good", "bad", "clear"))
