@@ -183,16 +183,27 @@ import json, os, sys, threading, time
 import ray
 from data.workers import map_units, prestart
 
+DRIVER = os.getpid()      # cloudpickle sends the functions of __main__ with this value
+
 def setup(tag):
+    if os.getpid() != DRIVER and MARK:
+        open(MARK, "w").close()               # an actor is up
     return {"tag": tag, "pid": os.getpid()}
 
 def unit(state, x):
     time.sleep(0.4)
+    # WAIT: the driver's units after the first wait (up to 90 s) for an actor, so that on a
+    # loaded machine, where Ray can take longer to start than the whole job, both still run
+    # units and the sharing is what is tested
+    end = time.monotonic() + 90
+    while MARK and x > 0 and state["pid"] == DRIVER and not os.path.exists(MARK) and time.monotonic() < end:
+        time.sleep(0.1)
     if x == FAIL:
         raise ValueError(f"bad unit {x}")
     return [x, x * x, state["pid"]]
 
 FAIL = int(sys.argv[2])
+MARK = sys.argv[3]
 n = int(sys.argv[1])
 seen = []
 prestart(2)
@@ -206,17 +217,19 @@ except Exception as e:
 '''
 
 
-def _hybrid(n: int, fail: int = -1) -> dict:
-    p = subprocess.run([sys.executable, "-c", _HYBRID, str(n), str(fail)], capture_output=True, text=True,
+def _hybrid(n: int, fail: int = -1, actor_mark: str = "") -> dict:
+    """map_units over n units in a fresh driver; actor_mark: a file path that makes the
+    driver's units (after the first) wait for an actor's set-up to create it."""
+    p = subprocess.run([sys.executable, "-c", _HYBRID, str(n), str(fail), actor_mark], capture_output=True, text=True,
                        env=ENV, cwd=ROOT, timeout=120, check=False)
     assert p.returncode == 0, p.stderr[-2000:]
     return json.loads(p.stdout.strip().splitlines()[-1])
 
 
-def test_a_local_run_shares_units_between_the_driver_and_a_ray_actor():
+def test_a_local_run_shares_units_between_the_driver_and_a_ray_actor(tmp_path):
     """--workers 2 without an address: the driver runs units while Ray starts and one
     actor takes the rest; results in item order, reported in order, Ray down after."""
-    r = _hybrid(16)
+    r = _hybrid(16, actor_mark=str(tmp_path / "actor_up"))
     assert [o[:2] for o in r["out"]] == [[x, x * x] for x in range(16)]
     assert r["seen"] == list(range(16))
     pids = {o[2] for o in r["out"]}
