@@ -62,3 +62,23 @@ TOP=(--sweep 0 --object-colors random --cam-jitter-mm 1 --cam-jitter-deg 1 --wig
   --init "$R/universe_u2.safetensors" --out "$R/universe_u3.safetensors" \
   --steps 2000 --batch 32 --lr 1.5e-4 --yaw-weight 2 --ckpt-every 250 --val-every 1000 --seed 23 \
   --precision bf16 --threads "${THREADS:-1}" --preload --fraction 0.7
+# Session 9: u4. A round plug's Δψ is 0 (symmetry 0), so the controller never turns it and it
+# meets the socket at its start's yaw offset (up to 40 deg), while its wiggle had stayed within
+# +-15 deg (0.5 deg into the hole); the wiggle of round plugs now spans +-45 deg
+# (sim.regions.WiggleRegion.round_yaw_rad). New wiggle data of that kind on every round
+# training object (the paper's round pegs, the universe's, and 24 more of the round family),
+# then u4 on everything.
+[[ -f $R/objects_round_new/DONE ]] || {
+  .venv/bin/studio objects generate --n 24 --seed 4000 --families round --out "$R/objects_round_new"
+  touch "$R/objects_round_new/DONE"; }
+mkdir -p "$R/objects_round"
+for f in sim/library/train/round-peg-*.toml $(grep -l "^symmetry = 0" "$R"/objects_train/*.toml) "$R"/objects_round_new/*.toml; do
+  ln -sf "$(realpath "$f")" "$R/objects_round/"; done
+.venv/bin/studio collect dataset --objects "$R/objects_round" --scenes 3 --sweep 0 --wiggle 200 --out "$R/round_wiggle" \
+  --seed 15 "${RAND[@]}" "${W[@]}"
+.venv/bin/studio collect dataset --objects "$R/objects_round" --scenes 2 --sweep 0 --wiggle 150 --out "$R/round_topface" \
+  --seed 16 "${RAND[@]}" --wiggle-rub-power 1 --wiggle-lift-to-move "${W[@]}"
+.venv/bin/studio train --data "$R/paper_data" "$R/universe_data" "$R/topface_universe" "$R/topface_paper" \
+  "$R/round_wiggle" "$R/round_topface" --init "$R/universe_u3.safetensors" --out "$R/universe_u4.safetensors" \
+  --steps 2000 --batch 32 --lr 1.5e-4 --yaw-weight 2 --ckpt-every 250 --val-every 1000 --seed 24 \
+  --precision bf16 --threads "${THREADS:-1}" --preload --fraction 0.7
