@@ -10,6 +10,7 @@ the page's server-side handles (the gizmo) next to what the browser shows:
 - an unseated 'current' goal is refused, and registered anyway only when ticked (marked);
 - only the placed distractors are drawn and the slider shows their count; the gizmo is out
   of the way of the sample ghosts during a run; the arm is drawn with the Panda's meshes;
+  the Run panel's five plots fit a 1440 x 900 screen without scrolling;
   fine-tune and train show their output names and the loaded policy.
 """
 from __future__ import annotations
@@ -65,6 +66,9 @@ class InProcessStudio:
         self.app.stop()
 
 
+# The waits on what the page shows are liveness bounds, not speed targets: under a full
+# suite on 2 loaded cores a page update took longer than 10 s (session 8: four of these
+# tests timed out in one full run and passed alone), so they allow 30-40 s.
 def until(fn, timeout: float = 30.0, every: float = 0.2):
     end = time.monotonic() + timeout
     while time.monotonic() < end:
@@ -142,7 +146,7 @@ def test_scene_change_during_an_api_run_refused_and_stop_from_the_page(page, api
     click(page, "Stop insertion (any client)")
     run = until(lambda: (r := api.get("/api/run").json())["status"] != "running" and r, 20)
     assert run["status"] == "aborted" and api.get("/api/state").json()["mode"] == "idle"
-    until(lambda: page.get_by_role("button", name="Insert", exact=True).is_enabled(), 10)
+    until(lambda: page.get_by_role("button", name="Insert", exact=True).is_enabled(), 30)
     assert not studio.view.samples.visible and not studio.view.run_target.visible
     assert api.post("/api/scene", json={"seed": 0}).status_code == 200       # the scene is free again
     api.post("/api/control/release")
@@ -193,7 +197,7 @@ def test_gizmo_on_the_tcp_after_a_typed_move_and_a_small_drag_moves_a_little(pag
             return None
         d = np.linalg.norm(np.asarray(s["target"][:3]) - tcp0[:3]) * 1000
         return d if d > 0.1 else None
-    step = until(step_mm, 20)
+    step = until(step_mm, 40)
     time.sleep(1.0)
     step = max(step, step_mm() or 0.0)
     assert step < 25.0, f"a 10-pixel drag commanded {step:.1f} mm"
@@ -283,13 +287,13 @@ def test_unused_distractors_not_drawn_and_the_slider_shows_the_count(page, api, 
         assert len(shown) == n, f"{len(shown)} distractor meshes drawn for {n} placed"
         for g in shown:                                      # none of them parked under the grid
             assert (np.asarray(g.handle.batched_positions)[:, 2] > -0.5).all()
-        until(lambda: slider_shows() == str(n), 10)
+        until(lambda: slider_shows() == str(n), 30)
     # a new scene draws its own count; the slider follows it
     assert api.post("/api/scene", json={"seed": 11}).status_code == 200
     n = api.get("/api/scene").json()["n_distractors"]
     time.sleep(1.0)
     assert sum(g.handle.visible for g in _distractor_groups(studio)) == n
-    until(lambda: slider_shows() == str(n), 10)
+    until(lambda: slider_shows() == str(n), 30)
     api.post("/api/control/release")
 
 
@@ -334,6 +338,25 @@ def test_arm_drawn_with_the_pandas_meshes(page, api, studio):
     assert page.evaluate("() => document.querySelector('canvas') !== null")
 
 
+def test_run_plots_all_visible_without_scrolling_at_1440_by_900(page):
+    """The four Δp plots and the phase plot of the Run panel fit a 1440 x 900 screen as the
+    panel opens: each plot's box lies inside the window, none scrolled into view."""
+    page.set_viewport_size({"width": 1440, "height": 900})
+    try:
+        tab(page, "Run")
+        time.sleep(1.0)
+        boxes = page.evaluate("""() => [...document.querySelectorAll('.uplot')]
+            .filter(e => e.offsetParent !== null)
+            .map(e => { const r = e.getBoundingClientRect();
+                        return {top: r.top, bottom: r.bottom, h: r.height, title: e.querySelector('.u-title')?.textContent || ''}; })""")
+        assert len(boxes) == 5, boxes
+        assert all(b["h"] > 60 for b in boxes), boxes
+        assert all(0 <= b["top"] and b["bottom"] <= 900 for b in boxes), boxes
+        assert any(b["title"].startswith("phase") for b in boxes), boxes
+    finally:
+        page.set_viewport_size({"width": 1100, "height": 800})
+
+
 def _record_a_little(api):
     api.post("/api/control/take")
     assert api.post("/api/goal", json={"mode": "auto"}).json()["seated"]
@@ -357,12 +380,12 @@ def test_finetune_and_train_show_their_output_names_and_the_loaded_policy(page, 
         _record_a_little(api)                                # the training needs some data
     tab(page, "Fine-tune")
     out = field(page, "Output name")
-    until(lambda: out.input_value().startswith(f"{obj}-ft"), 10)
+    until(lambda: out.input_value().startswith(f"{obj}-ft"), 30)
     if pol.get("name"):
-        page.get_by_text(f"loaded policy: {pol['name']}").first.wait_for(timeout=10_000)
+        page.get_by_text(f"loaded policy: {pol['name']}").first.wait_for(timeout=30_000)
     page.get_by_text("Train on datasets").click()
     t_out = field(page, "Train output name")
-    until(lambda: t_out.input_value().startswith(f"{obj}-train"), 10)
+    until(lambda: t_out.input_value().startswith(f"{obj}-train"), 30)
     assert field(page, "Datasets").input_value() == obj
     # a typed name is kept (not overwritten by the default) and is what the job writes
     t_out.fill("ux-train-name")
