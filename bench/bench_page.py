@@ -1,14 +1,20 @@
 """The page's cost of the arm's look: set-up time and frame rate with the Panda's own meshes
-(`studio.arm_meshes`) against the sim's capsules, in the same run on the same machine.
+(`studio.arm_meshes`), full and simplified, against the sim's capsules, in the same run on
+the same machine.
 
-    .venv/bin/python bench/bench_page.py [--seconds 8] [--arms capsules,meshes] [--shots DIR]
+    .venv/bin/python bench/bench_page.py [--seconds 8] [--arms capsules,meshes,meshes-simplified]
+        [--repeat 2] [--shots DIR] [--out results/studio/bench_page.json]
 
-For each arm look: an in-process studio (StudioApp + WebView, no API) on a free port;
-times WebView() (the viser server, the panels and, for meshes, loading the DAE files) and
+Arm looks: `capsules` (the sim's shapes, drawn by mjviser), `meshes` (the DAE files' full
+meshes, 134 k triangles) and `meshes-simplified` (`arm_meshes.DEFAULT_BUDGET`, from the
+on-disk cache, warmed before the timing; the cold decimation is timed on its own as
+`simplify_cold_s`). For each: an in-process studio (StudioApp + WebView, no API) on a free
+port; times WebView() (the viser server, the panels and, for meshes, loading the GLBs) and
 the page in headless Chromium (software WebGL, 1440 x 900) from goto until its tabs show
 and until the first frame after the scene arrived; then counts requestAnimationFrame
 callbacks (the frames the page can draw) for `seconds` while the arm sweeps back and
-forth under teleop (so every frame has new body poses to draw). Prints one JSON object.
+forth under teleop (so every frame has new body poses to draw); counts the GLBs' triangles
+and bytes. Prints one JSON object (the load average at each look's start).
 """
 from __future__ import annotations
 
@@ -31,23 +37,54 @@ FPS_JS = """(ms) => new Promise(done => { let n = 0; const t0 = performance.now(
   requestAnimationFrame(f); })"""
 
 
+ARMS = ("capsules", "meshes", "meshes-simplified")
+
+
 def measure(arm: str, seconds: float, shots: Path | None) -> dict:
     from playwright.sync_api import sync_playwright
 
+    import studio.arm_meshes as am
     from studio.app import StudioApp, StudioConfig
     from studio.security import OriginPolicy
     from studio.web import WebView
 
+    if arm not in ARMS:
+        raise SystemExit(f"unknown arm look {arm!r}: one of {', '.join(ARMS)}")
     tmp = Path(tempfile.mkdtemp(prefix=f"bench-page-{arm}-"))
+    out: dict = {"arm": arm}
+    budget = am.DEFAULT_BUDGET if arm == "meshes-simplified" else None
+    if budget is not None:
+        t0 = time.perf_counter()     # the first start's decimation, into an empty cache
+        am.load_arm_glbs(budget, tmp / "arm-cache")
+        out["simplify_cold_s"] = round(time.perf_counter() - t0, 2)
+        out["budget"] = {"triangles_per_body": budget.triangles_per_body,
+                         "keep_parts_below": budget.keep_parts_below, "crease_deg": budget.crease_deg}
+        am.load_arm_glbs(budget)     # warm the real cache: later starts read it
+    am.load_arm_glbs.cache_clear()   # WebView() below loads them (DAE files or cache) itself
+    loaded: list = []
+    orig = am.load_arm_glbs
+
+    def load_for_this_look():
+        loaded.append(orig(budget))
+        return loaded[-1]
+
     app = StudioApp(StudioConfig(object="rectangle", data_dir=str(tmp / "data"))).start()
     port = free_port()
-    t0 = time.perf_counter()
-    view = WebView(app, host="127.0.0.1", port=port, arm_meshes=(arm == "meshes"),
-                   policy=OriginPolicy.for_bind("127.0.0.1", [port], token_mode=False))
-    webview_s = time.perf_counter() - t0
+    am.load_arm_glbs = load_for_this_look   # what WebView._build_arm imports at call time
+    try:
+        t0 = time.perf_counter()
+        view = WebView(app, host="127.0.0.1", port=port, arm_meshes=(arm != "capsules"),
+                       policy=OriginPolicy.for_bind("127.0.0.1", [port], token_mode=False))
+        webview_s = time.perf_counter() - t0
+    finally:
+        am.load_arm_glbs = orig
     app.call("take_control", "bench")
     home = app.snapshot()["tcp_pose"]
-    out = {"arm": arm, "arm_meshes_drawn": bool(view._arm), "webview_setup_s": round(webview_s, 2)}
+    glbs = loaded[-1] if loaded else None
+    out.update({"arm_meshes_drawn": bool(view._arm), "webview_setup_s": round(webview_s, 2),
+                # capsules: drawn by mjviser from the sim's geoms, not GLBs
+                "arm_triangles": sum(am.glb_triangles(b) for b in glbs.values()) if glbs else None,
+                "arm_glb_bytes": sum(map(len, glbs.values())) if glbs else None})
     try:
         with sync_playwright() as p:
             b = p.chromium.launch(executable_path="/usr/bin/chromium", args=CHROMIUM_ARGS)
@@ -95,15 +132,35 @@ def measure(arm: str, seconds: float, shots: Path | None) -> dict:
 def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--seconds", type=float, default=8.0)
-    ap.add_argument("--arms", default="capsules,meshes")
+    ap.add_argument("--arms", default=",".join(ARMS))
+    ap.add_argument("--repeat", type=int, default=1,
+                    help="rounds over the arm looks, every second one in reverse order (so a load "
+                         "that drifts during the run does not favour one look)")
     ap.add_argument("--shots", default=None, help="a folder for one screenshot per arm look")
+    ap.add_argument("--out", default=None, help="also write the JSON here (atomically)")
     a = ap.parse_args()
     import os
 
-    res = {"machine": {"cpus": os.cpu_count(), "load_avg_1m": round(os.getloadavg()[0], 2)},
+    from sim.files import atomic_write_text
+
+    arms = a.arms.split(",")
+    runs = []
+    for r in range(max(a.repeat, 1)):
+        for arm in (arms if r % 2 == 0 else arms[::-1]):
+            load = round(os.getloadavg()[0], 2)
+            runs.append({"round": r, "load_avg_1m": load,
+                         **measure(arm, a.seconds, Path(a.shots) if a.shots else None)})
+    loads = [x["load_avg_1m"] for x in runs]
+    res = {"machine": {"cpus": os.cpu_count(), "load_avg_1m": round(sum(loads) / len(loads), 2),
+                       "load_avg_1m_range": [min(loads), max(loads)],
+                       "load_avg_1_5_15m_at_end": [round(x, 2) for x in os.getloadavg()]},
            "renderer": "headless Chromium, SwiftShader (software WebGL), 1440 x 900",
-           "runs": [measure(arm, a.seconds, Path(a.shots) if a.shots else None) for arm in a.arms.split(",")]}
-    print(json.dumps(res, indent=1))
+           "command": "bench/bench_page.py " + " ".join(sys.argv[1:]),
+           "seconds_per_window": a.seconds, "runs": runs}
+    text = json.dumps(res, indent=1)
+    print(text)
+    if a.out:
+        atomic_write_text(a.out, text + "\n")
     return 0
 
 
