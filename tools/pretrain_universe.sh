@@ -14,6 +14,8 @@
 #            mounts jittered by up to 1 mm / 1 deg per scene
 #   train:   u1 from the paper-protocol generalist (checkpoints/paper_generalist, = v8), lr
 #            2e-4, Δψ weighted 2, STEPS steps x batch 32, bf16, on 75 % of the episodes
+#   then the stages u2 (longer), u3 (+ top-face wiggle), u4 (+ round plugs wiggled at the
+#   yaw they arrive at) and u5 (longer), each from the one before (below; docs/RESULTS.md)
 #   (the shipped u1 was trained on 351 of the 400 universe units: its collection was
 #   stopped to leave time to train; see docs/RESULTS.md)
 # Environment: N_UNIVERSE (200), STEPS (4000), WORKERS (1), THREADS (1), FRACTION (0.75),
@@ -81,4 +83,10 @@ for f in sim/library/train/round-peg-*.toml $(grep -l "^symmetry = 0" "$R"/objec
 .venv/bin/studio train --data "$R/paper_data" "$R/universe_data" "$R/topface_universe" "$R/topface_paper" \
   "$R/round_wiggle" "$R/round_topface" --init "$R/universe_u3.safetensors" --out "$R/universe_u4.safetensors" \
   --steps 2000 --batch 32 --lr 1.5e-4 --yaw-weight 2 --ckpt-every 250 --val-every 1000 --seed 24 \
+  --precision bf16 --threads "${THREADS:-1}" --preload --fraction 0.7
+# u5: u4 + 3000 more steps on the same data at a lower lr (u2 had been cut short at 3500 of
+# its 6000 planned steps, and the training loss was still falling).
+.venv/bin/studio train --data "$R/paper_data" "$R/universe_data" "$R/topface_universe" "$R/topface_paper" \
+  "$R/round_wiggle" "$R/round_topface" --init "$R/universe_u4.safetensors" --out "$R/universe_u5.safetensors" \
+  --steps 3000 --batch 32 --lr 1e-4 --yaw-weight 2 --ckpt-every 250 --val-every 1500 --seed 25 \
   --precision bf16 --threads "${THREADS:-1}" --preload --fraction 0.7
