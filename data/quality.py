@@ -54,6 +54,10 @@ class QualityConfig:
     frozen_level: float = 0.25
     region_slack_mm: float = 3.0     # measured-vs-commanded tolerance on region bounds
     region_slack_deg: float = 3.0
+    # The sweep's arm overshoots its box between targets (the compliant tracking at sweep
+    # speed; measured up to 11 mm past a face, docs/RESULTS.md "Sweep overshoot"): real
+    # sweeps are not flagged for it; a label of another goal (centimetres off) still is.
+    sweep_overshoot_mm: float = 15.0
     wiggle_above_top_m: float = 0.01  # wiggle frames lie at most this above the socket top (collect.py)
     max_gap_periods: float = 3.0     # a time gap longer than this many capture periods
     stuck_s: float = 2.0             # the scripted wiggle holds a plug pressed still for up to ~1.5 s
@@ -119,6 +123,7 @@ def _region_bounds(kind: str, goal: np.ndarray, socket_top_z: float, cfg: Qualit
     sy = math.radians(cfg.region_slack_deg)
     box, wig = SweepBox(), WiggleRegion()
     if kind == "sweep":
+        s += cfg.sweep_overshoot_mm / 1000.0
         return (-box.xy_m - s, -box.xy_m - s, box.z_lo_m - s), (box.xy_m + s, box.xy_m + s, box.z_hi_m + s), \
             box.yaw_rad + sy
     if kind == "wiggle":

@@ -149,8 +149,9 @@ def test_grid_pages_and_flag_filter_in_the_page(page, api, seeded):
     first = until(lambda: (c := _cards(page)) and len(c) == 24 and c, 60)
     assert first == [e["id"] for e in browse(api, limit=24)["episodes"]]
     # every card shows its thumbnail and its tags / label
-    n_img = page.evaluate("() => document.querySelectorAll('.ds-card img[src^=\"data:image/jpeg\"]').length")
-    assert n_img == 24
+    # (the thumbnails arrive after the cards: wait for them rather than read them at once)
+    until(lambda: page.evaluate("() => document.querySelectorAll('.ds-card img[src^=\"data:image/jpeg\"]').length")
+          == 24, 30)
     assert page.locator(".ds-card").first.inner_text().count("good") == 1
     page.get_by_text(f"1–24 of {N_EPISODES}").first.wait_for()
     page.get_by_role("button", name="Next page").click()

@@ -177,6 +177,30 @@ def test_real_collected_episodes_raise_no_flags(collected):
             assert len(r) > 0
 
 
+def test_a_long_real_sweep_is_not_flagged_for_the_arms_overshoot(tmp_path):
+    """900 sweep samples on the real workcell: the arm overshoots the box between targets
+    (9 mm past a face in this one), which is not a labelling defect; the same episodes
+    labelled against a goal 4 cm away are flagged."""
+    from data.collect import collect_sweep
+    from data.goal import register_auto
+    from sim.objects import resolve_object
+    from sim.workcell import Workcell
+
+    wc = Workcell(resolve_object("rectangle"))
+    rng = np.random.default_rng(0)
+    wc.randomize(rng)
+    goal = register_auto(wc, rng)
+    collect_sweep(wc, tmp_path, 900, goal, seed=0)
+    wc.close()
+    assert check_dataset(tmp_path) == [], format_flags(check_dataset(tmp_path))
+    with DatasetIndex(tmp_path) as ix:
+        assert len(ix) == 2
+        ids = [row.episode_id for row in ix.episodes()]
+        ix.set_goal(ids, (np.asarray(goal.p_goal, dtype=float) + [0.04, 0.0, 0.0, 0.0]).tolist())
+    flagged = {f.episode_id for f in check_dataset(tmp_path) if f.check == "outside_region"}
+    assert flagged == set(ids)
+
+
 def _cli_json(capsys, *argv):
     from studio.cli import main
 
