@@ -184,20 +184,34 @@ def test_gizmo_on_the_tcp_after_a_typed_move_and_a_small_drag_moves_a_little(pag
     # drag: press on the gizmo's z arrow and move 10 px up
     studio._canvas_box = page.locator("canvas").first.bounding_box()
     tcp0 = np.asarray(api.get("/api/state").json()["tcp_pose"])
-    x, y = _project(studio, tcp0[:3] + np.array([0.0, 0.0, 0.045]))
-    page.mouse.move(x, y)
-    page.mouse.down()
-    for k in range(1, 6):
-        page.mouse.move(x, y - 2 * k)
-        time.sleep(0.05)
-    page.mouse.up()
+
     def step_mm():
         s = api.get("/api/state").json()
         if s["target_source"] != "gizmo":
             return None
         d = np.linalg.norm(np.asarray(s["target"][:3]) - tcp0[:3]) * 1000
         return d if d > 0.1 else None
-    step = until(step_mm, 40)
+
+    # The page's hit test uses the gizmo's pose of its last drawn frame, and software WebGL
+    # draws about one frame a second here: wait for two frames after the gizmo moved, and
+    # press again if a press still missed it (the full suite's one failure of session 9).
+    # A retry cannot hide a jump: every press is the same 10-pixel drag, checked below.
+    step = None
+    for _ in range(3):
+        page.evaluate("() => new Promise(r => requestAnimationFrame(() => requestAnimationFrame(r)))")
+        x, y = _project(studio, tcp0[:3] + np.array([0.0, 0.0, 0.045]))
+        page.mouse.move(x, y)
+        page.mouse.down()
+        for k in range(1, 6):
+            page.mouse.move(x, y - 2 * k)
+            time.sleep(0.05)
+        page.mouse.up()
+        try:
+            step = until(step_mm, 15)
+            break
+        except AssertionError:
+            continue
+    assert step is not None, "three 10-pixel drags on the gizmo's z arrow commanded nothing"
     time.sleep(1.0)
     step = max(step, step_mm() or 0.0)
     assert step < 25.0, f"a 10-pixel drag commanded {step:.1f} mm"
