@@ -27,7 +27,7 @@ def server(tmp_path_factory):
 @pytest.fixture(scope="module")
 def api(server):
     # Scripts name themselves on state-changing requests (or send JSON); see test_security.py
-    with httpx.Client(base_url=server.api, timeout=60.0, headers={"X-Studio-Client": "tests"}) as c:
+    with server.client() as c:
         # policy loads in the background
         for _ in range(120):
             if c.get("/api/health").json()["policy"]["state"] != "loading":

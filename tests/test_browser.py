@@ -6,7 +6,6 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
-import httpx
 import pytest
 
 from tools.studio_server import CHROMIUM_ARGS, StudioServer, tiny_checkpoint, until
@@ -26,7 +25,7 @@ def server(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def api(server):
-    with httpx.Client(base_url=server.api, timeout=60.0, headers={"X-Studio-Client": "tests"}) as c:
+    with server.client() as c:
         yield c
 
 

@@ -10,7 +10,6 @@ from __future__ import annotations
 import base64
 from pathlib import Path
 
-import httpx
 import numpy as np
 import pytest
 
@@ -75,7 +74,7 @@ def seeded(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def api(seeded):
-    with httpx.Client(base_url=seeded[0].api, timeout=60.0, headers={"X-Studio-Client": "tests"}) as c:
+    with seeded[0].client() as c:
         yield c
 
 

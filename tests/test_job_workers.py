@@ -17,7 +17,6 @@ import re
 import time
 from pathlib import Path
 
-import httpx
 import pytest
 
 from studio.jobs.tasks import RAY_ADDRESS_ENV, sweep_units, tagged_samples
@@ -47,7 +46,7 @@ def server(tmp_path_factory, ray_address):
 
 @pytest.fixture(scope="module")
 def api(server):
-    with httpx.Client(base_url=server.api, timeout=60.0, headers={"X-Studio-Client": "tests"}) as c:
+    with server.client() as c:
         yield c
 
 

@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import time
 
-import httpx
 import pytest
 
 from tools.studio_server import StudioServer, tiny_checkpoint
@@ -22,7 +21,7 @@ def server(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def api(server):
-    with httpx.Client(base_url=server.api, timeout=60.0, headers={"X-Studio-Client": "tests"}) as c:
+    with server.client() as c:
         end = time.monotonic() + 60
         while c.get("/api/state").json()["policy"]["state"] != "ready":
             assert time.monotonic() < end, "the tiny policy did not load"

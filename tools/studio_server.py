@@ -81,6 +81,13 @@ class StudioServer:
                 time.sleep(0.3)
         raise TimeoutError(f"no /api/health within {timeout} s:\n{self.log()}")
 
+    def client(self, timeout: float = 60.0):
+        """An httpx client on the API that names itself (the custom header state-changing
+        requests need, docs/SECURITY.md); use it as a context manager."""
+        import httpx
+
+        return httpx.Client(base_url=self.api, timeout=timeout, headers={"X-Studio-Client": "tests"})
+
     def log(self) -> str:
         self._log.flush()
         return self.log_path.read_text()[-4000:]
