@@ -19,9 +19,13 @@ object and writes it to --out.
 
 `--reconnects N`: instead of the soak, websocket reconnects alone (connect, first message,
 close), 20 to warm up, then --rounds rounds of N, with the server's RSS, threads and file
-descriptors after each round; twice, with glibc's default (dynamic) malloc thresholds
-(``STUDIO_GLIBC_MALLOC_DEFAULTS=1``) and with the studio's fixed ones (`studio.malloc`),
-so the JSON holds the before and the after.
+descriptors after each round, and at the end the server's memory report (SIGUSR1 with
+``STUDIO_MEMORY_DUMP``, `studio.malloc.memory_report`: objects only reference cycles hold,
+RSS after a full collection and after ``malloc_trim(0)``). Four servers, so the JSON holds
+the befores and the after: glibc's default (dynamic) malloc thresholds
+(``STUDIO_GLIBC_MALLOC_DEFAULTS=1``) or the studio's fixed ones (`studio.malloc`), each with
+viser's per-client reference cycle kept (``STUDIO_WS_KEEP_CYCLES=1``, the state before
+`studio.web._clearing_frame`) and broken (the studio's default).
 """
 from __future__ import annotations
 
@@ -96,13 +100,31 @@ async def ws_client(url: str, version: str, stop: threading.Event, counts: dict,
             await asyncio.sleep(2.0)
 
 
+def memory_report(s: StudioServer, dump: Path, timeout: float = 60.0) -> dict:
+    """The server's `studio.malloc.memory_report()` (SIGUSR1, $STUDIO_MEMORY_DUMP)."""
+    import signal
+
+    n = len(dump.read_text().splitlines()) if dump.exists() else 0
+    s.proc.send_signal(signal.SIGUSR1)
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        lines = dump.read_text().splitlines() if dump.exists() else []
+        if len(lines) > n:
+            return json.loads(lines[-1])
+        time.sleep(0.2)
+    raise TimeoutError(f"no memory report within {timeout} s")
+
+
 def reconnect_rounds(per_round: int, rounds: int, env: dict) -> dict:
-    """One `studio serve` (page + API): 20 warm-up reconnects, then `rounds` x `per_round`."""
+    """One `studio serve` (page + API): 20 warm-up reconnects, then `rounds` x `per_round`;
+    at the end the server's memory report: what a full garbage collection finds only
+    reference cycles holding, and the RSS after it and after ``malloc_trim(0)``."""
     import viser
     import websockets
 
     tmp = Path(tempfile.mkdtemp(prefix="reconnect-"))
-    s = StudioServer(tmp, env=env).wait()
+    dump = tmp / "memory.jsonl"
+    s = StudioServer(tmp, env={**env, "STUDIO_MEMORY_DUMP": str(dump)}).wait()
     url = f"ws://127.0.0.1:{s.port}"
 
     async def connect(n: int) -> None:
@@ -121,6 +143,7 @@ def reconnect_rounds(per_round: int, rounds: int, env: dict) -> dict:
             time.sleep(2.0)                # viser's disconnect callbacks
             after.append(proc_counts(s.proc.pid))
         wall = time.monotonic() - t0
+        rep = memory_report(s, dump)
     finally:
         s.stop()
     rss = [start["rss_mb"]] + [p["rss_mb"] for p in after]
@@ -128,7 +151,12 @@ def reconnect_rounds(per_round: int, rounds: int, env: dict) -> dict:
             "rss_mb_growth_per_round": [round(b - a, 1) for a, b in zip(rss, rss[1:])],
             "rss_mb_growth_total": round(rss[-1] - rss[0], 1),
             "kb_per_reconnect": round(1024 * (rss[-1] - rss[0]) / (per_round * rounds), 1),
-            "wall_s": round(wall, 1)}
+            "wall_s": round(wall, 1),
+            "at_end": {"gc_unreachable_objects": rep["gc_unreachable"],
+                       "garbage_frames": dict(list(rep["garbage_frames"].items())[:5]),
+                       "rss_mb": round(rep["rss_kb"] / 1024, 1),
+                       "rss_mb_after_gc": round(rep["rss_kb_after_gc"] / 1024, 1),
+                       "rss_mb_after_malloc_trim": round(rep.get("rss_kb_after_malloc_trim", 0) / 1024, 1)}}
 
 
 def browser(page_url: str, stop: threading.Event, out: dict) -> None:
@@ -162,11 +190,15 @@ def main() -> int:
 
     if a.reconnects:
         from studio.malloc import KEEP_DEFAULTS_ENV
+        from studio.web import KEEP_CYCLES_ENV
 
-        res = {"reconnects_per_round": a.reconnects, "rounds": a.rounds,
-               "glibc_defaults": reconnect_rounds(a.reconnects, a.rounds, {KEEP_DEFAULTS_ENV: "1"}),
-               "studio_fixed_thresholds": reconnect_rounds(a.reconnects, a.rounds, {}),
-               "load_avg_1min": round(os.getloadavg()[0], 1)}
+        res = {"reconnects_per_round": a.reconnects, "rounds": a.rounds}
+        for name, env in (("glibc_defaults_cycles_kept", {KEEP_DEFAULTS_ENV: "1", KEEP_CYCLES_ENV: "1"}),
+                          ("fixed_thresholds_cycles_kept", {KEEP_CYCLES_ENV: "1"}),
+                          ("glibc_defaults", {KEEP_DEFAULTS_ENV: "1"}),
+                          ("studio_default", {})):
+            res[name] = reconnect_rounds(a.reconnects, a.rounds, env)
+        res["load_avg_1min"] = round(os.getloadavg()[0], 1)
         return _write(res, a.out or str(ROOT / "results" / "bench" / "reconnect.json"))
 
     total_s = a.minutes * 60.0

@@ -26,6 +26,7 @@ from __future__ import annotations
 import contextlib
 import logging
 import math
+import os
 import threading
 import time
 
@@ -59,7 +60,11 @@ def _handshake_guard(check):
     ``process_request`` (its static file server) and no hook of its own; the handshake is
     the one place to refuse a foreign Host or Origin before a client gets the scene.
     ViserServer() returns only after that server is bound, so the wrapper is in place for
-    exactly that call. Yields an Event set once the check was installed."""
+    exactly that call. Yields an Event set once the check was installed.
+
+    The same wrapper runs viser's connection handler through `_clearing_frame`, which drops
+    each finished handler's locals (a client's whole state would otherwise stay in a
+    reference cycle until a rare full garbage collection)."""
     import websockets.asyncio.server as wss
 
     original = wss.serve
@@ -76,6 +81,8 @@ def _handshake_guard(check):
                 return inner(connection, request) if inner is not None else None
 
             installed.set()
+            if os.environ.get(KEEP_CYCLES_ENV) != "1":
+                handler = _clearing_frame(handler)
             super().__init__(handler, *args, process_request=process, **kw)
 
     with _GUARD_LOCK:
@@ -87,6 +94,51 @@ def _handshake_guard(check):
 
 
 _GUARD_LOCK = threading.Lock()
+#: set to 1 to leave viser's connection handler as it is (the "before" of
+#: `bench/bench_soak.py --reconnects`: each client's state kept in a reference cycle)
+KEEP_CYCLES_ENV = "STUDIO_WS_KEEP_CYCLES"
+
+
+def _clearing_frame(handler):
+    """`handler` (viser's per-connection coroutine function), whose frame is cleared once it
+    has finished.
+
+    viser 1.1's handler ends a connection by catching the ``ConnectionClosed`` that
+    ``asyncio.gather`` re-raises from the message consumer task: the exception's traceback
+    then holds the handler's frame, whose locals hold that task (and so the exception):
+    a reference cycle that keeps the client's connection, its two producer tasks and their
+    frames, the windows of messages they were sending and their binary buffers.
+    Reference counting never frees a cycle, and CPython runs the full collection that
+    would only once the objects pending in the oldest generation reach a quarter of the
+    long-lived ones (a studio holds about 300,000: some 1,600 reconnects between two), so
+    `studio serve` grew by about 110 kB per reconnect (docs/RELIABILITY.md). Clearing the
+    finished frame breaks the cycle and everything goes at once: 4 kB per reconnect.
+
+    websockets 16 has a smaller cycle of its own: the connection holds its keepalive task,
+    which (cancelled when the connection is lost) holds its CancelledError, whose traceback
+    holds the keepalive frame, which holds the connection. The task is let go of once it
+    has finished."""
+    import functools
+
+    def drop_keepalive(connection) -> None:
+        task = getattr(connection, "keepalive_task", None)
+        if task is not None:
+            task.add_done_callback(lambda _t: setattr(connection, "keepalive_task", None))
+
+    @functools.wraps(handler)
+    async def run(connection):
+        coro = handler(connection)
+        frame = coro.cr_frame
+        try:
+            await coro
+        finally:
+            try:
+                frame.clear()
+            except RuntimeError:    # still executing: cannot happen once the await is over
+                pass
+            drop_keepalive(connection)
+
+    return run
 
 
 class WebView:
@@ -101,11 +153,12 @@ class WebView:
         import viser
         from viser import _messages
 
-        from studio.malloc import fix_malloc_thresholds
+        from studio.malloc import fix_malloc_thresholds, install_memory_dump
         from studio.security import OriginPolicy, websocket_guard
 
         self.app = app
         fix_malloc_thresholds()     # a reconnecting client must not grow the RSS (studio.malloc)
+        install_memory_dump()       # only with $STUDIO_MEMORY_DUMP set (a debugging aid)
         policy = policy or OriginPolicy.for_bind(host, [port], token_mode=False)
         with _handshake_guard(websocket_guard(policy, proxy_secret)) as installed:
             self.server = viser.ViserServer(host=host, port=port, label="EasyInsert Studio", verbose=False)

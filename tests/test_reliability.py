@@ -576,12 +576,31 @@ def _proc_counts(pid: int) -> tuple[int, int, int]:
 
 
 def test_200_websocket_reconnects_leak_nothing(tmp_path):
+    """200 viser clients connect, get the scene and close. Nothing of theirs may stay: no
+    thread, no file descriptor, no client state held by a reference cycle (viser's handler
+    kept each client's connection, tasks and message windows in one until a rare full
+    collection: about 110 kB of RSS per reconnect, docs/RELIABILITY.md), and no live memory
+    a full collection and ``malloc_trim(0)`` do not give back. The server's memory report
+    (`studio.malloc.memory_report`) comes on SIGUSR1 with $STUDIO_MEMORY_DUMP set."""
     import asyncio
 
     import viser
     import websockets
 
-    s = StudioServer(tmp_path).wait()
+    dump = tmp_path / "memory.jsonl"
+    s = StudioServer(tmp_path, env={"STUDIO_MEMORY_DUMP": str(dump)}).wait()
+
+    def memory_report(s, dump):
+        n = len(dump.read_text().splitlines()) if dump.exists() else 0
+        s.proc.send_signal(signal.SIGUSR1)
+        end = time.monotonic() + 60
+        while time.monotonic() < end:
+            lines = dump.read_text().splitlines() if dump.exists() else []
+            if len(lines) > n:
+                return json.loads(lines[-1])
+            time.sleep(0.2)
+        raise TimeoutError(f"no memory report:\n{s.log()}")
+
     try:
         async def connect(n):
             for _ in range(n):
@@ -592,14 +611,25 @@ def test_200_websocket_reconnects_leak_nothing(tmp_path):
         asyncio.run(connect(20))               # warm-up: caches, thread pools
         time.sleep(2.0)
         t0, f0, m0 = _proc_counts(s.proc.pid)
+        r0 = memory_report(s, dump)            # collects the warm-up's garbage, trims
         asyncio.run(connect(200))
         time.sleep(3.0)                        # let viser run its disconnect callbacks
         t1, f1, m1 = _proc_counts(s.proc.pid)
-        print(f"200 reconnects: threads {t0} -> {t1}, fds {f0} -> {f1}, RSS {m0} -> {m1} kB")
+        r1 = memory_report(s, dump)
+        live = r1["rss_kb_after_malloc_trim"] - r0["rss_kb_after_malloc_trim"]
+        print(f"200 reconnects: threads {t0} -> {t1}, fds {f0} -> {f1}, RSS {m0} -> {m1} kB; "
+              f"unreachable {r1['gc_unreachable']} {r1['garbage_types']} frames {r1['garbage_frames']}; "
+              f"after gc + malloc_trim {r0['rss_kb_after_malloc_trim']} -> {r1['rss_kb_after_malloc_trim']} kB")
         assert t1 <= t0 + 2 and f1 <= f0 + 5, (t0, t1, f0, f1)
-        # RSS: measured +25-40 MB over the first 200 and decelerating (docs/RELIABILITY.md);
-        # this bound catches a gross leak (a scene replay kept per client would be > 1 MB each)
-        assert m1 - m0 < 200 * 400, f"RSS grew {(m1 - m0) / 1024:.0f} MB over 200 reconnects"
+        # Frames among the cycles: before the fix, 2 or more per client that outlived the
+        # young collections (viser's handler, producers, consumer; websockets' keepalive)
+        # and with them the message windows; now none.
+        assert sum(r1["garbage_frames"].values()) <= 10, r1["garbage_frames"]
+        # What gc + malloc_trim cannot give back: measured -1.6 MB over 200
+        assert live < 200 * 25, f"live memory grew {live / 1024:.1f} MB over 200 reconnects"
+        # Plain RSS: a gross bound only (the first report trimmed the heap in between);
+        # `bench/bench_soak.py --reconnects` measures it, 4 kB per reconnect (docs/RELIABILITY.md)
+        assert m1 - m0 < 200 * 100, f"RSS grew {(m1 - m0) / 1024:.0f} MB over 200 reconnects"
         with httpx.Client(base_url=s.api, timeout=10) as c:
             assert c.get("/api/health").json()["ok"]
     finally:
