@@ -29,7 +29,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from tools.studio_server import CHROMIUM_ARGS, free_port  # noqa: E402
+from tools.studio_server import free_port, launch_chromium  # noqa: E402
 
 FPS_JS = """(ms) => new Promise(done => { let n = 0; const t0 = performance.now();
   const f = () => { n++; if (performance.now() - t0 < ms) requestAnimationFrame(f);
@@ -87,7 +87,7 @@ def measure(arm: str, seconds: float, shots: Path | None) -> dict:
                 "arm_glb_bytes": sum(map(len, glbs.values())) if glbs else None})
     try:
         with sync_playwright() as p:
-            b = p.chromium.launch(executable_path="/usr/bin/chromium", args=CHROMIUM_ARGS)
+            b = launch_chromium(p)
             pg = b.new_page(viewport={"width": 1440, "height": 900})
             pg.set_default_timeout(180_000)
             t0 = time.perf_counter()

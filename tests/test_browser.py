@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from tools.studio_server import CHROMIUM_ARGS, StudioServer, tiny_checkpoint, until
+from tools.studio_server import StudioServer, launch_chromium, tiny_checkpoint, until
 
 pytest.importorskip("playwright.sync_api")
 if not Path("/usr/bin/chromium").exists():
@@ -34,7 +34,7 @@ def page(server):
     from playwright.sync_api import sync_playwright
 
     with sync_playwright() as p:
-        b = p.chromium.launch(executable_path="/usr/bin/chromium", args=CHROMIUM_ARGS)
+        b = launch_chromium(p)
         pg = b.new_page(viewport={"width": 1000, "height": 700})
         pg.goto(server.page)
         yield pg

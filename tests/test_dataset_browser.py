@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tools.studio_server import CHROMIUM_ARGS, StudioServer, until
+from tools.studio_server import StudioServer, launch_chromium, until
 
 pytest.importorskip("playwright.sync_api")
 if not Path("/usr/bin/chromium").exists():
@@ -124,7 +124,7 @@ def page(seeded):
     from playwright.sync_api import sync_playwright
 
     with sync_playwright() as p:
-        b = p.chromium.launch(executable_path="/usr/bin/chromium", args=CHROMIUM_ARGS)
+        b = launch_chromium(p)
         pg = b.new_page(viewport={"width": 1100, "height": 800})   # less software raster work than 1440 x 900
         pg.set_default_timeout(60_000)
         pg.goto(seeded[0].page)

@@ -24,7 +24,7 @@ import httpx
 import numpy as np
 import pytest
 
-from tools.studio_server import CHROMIUM_ARGS, dismiss_webgl_notice, free_port
+from tools.studio_server import dismiss_webgl_notice, free_port, launch_chromium
 
 pytest.importorskip("playwright.sync_api")
 if not Path("/usr/bin/chromium").exists():
@@ -100,7 +100,7 @@ def page(studio):
     from playwright.sync_api import sync_playwright
 
     with sync_playwright() as p:
-        b = p.chromium.launch(executable_path="/usr/bin/chromium", args=CHROMIUM_ARGS)
+        b = launch_chromium(p)
         pg = b.new_page(viewport={"width": 1100, "height": 800})
         # a loaded 2-core machine renders the 3-D view slowly (software WebGL): generous timeouts
         pg.set_default_timeout(120_000)

@@ -25,7 +25,7 @@ sys.path.insert(0, str(ROOT))
 import httpx
 import numpy as np
 
-from tools.studio_server import CHROMIUM_ARGS, StudioServer, dismiss_webgl_notice
+from tools.studio_server import StudioServer, dismiss_webgl_notice, launch_chromium
 
 
 def write_dataset(root: Path, n_episodes: int) -> None:
@@ -94,7 +94,7 @@ def main() -> int:
             assert time.monotonic() < end, "quality check did not finish"
             time.sleep(1)
         with sync_playwright() as p:
-            b = p.chromium.launch(executable_path="/usr/bin/chromium", args=CHROMIUM_ARGS)
+            b = launch_chromium(p)
             pg = b.new_page(viewport={"width": 1440, "height": 900})
             pg.set_default_timeout(180_000)
             pg.goto(s.page)

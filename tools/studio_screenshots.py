@@ -20,9 +20,9 @@ sys.path.insert(0, str(ROOT))
 import httpx
 
 from tools.studio_server import (
-    CHROMIUM_ARGS,
     StudioServer,
     dismiss_webgl_notice,
+    launch_chromium,
     tiny_checkpoint,
     wait_job,
 )
@@ -49,7 +49,7 @@ def main() -> int:
 
     try:
         with sync_playwright() as p:
-            b = p.chromium.launch(executable_path="/usr/bin/chromium", args=CHROMIUM_ARGS)
+            b = launch_chromium(p)
             pg = b.new_page(viewport={"width": 1440, "height": 900})
             pg.set_default_timeout(180_000)      # software WebGL on a loaded machine is slow
             pg.goto(s.page)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import socket
 import subprocess
 import sys
@@ -17,6 +18,15 @@ STUDIO = str(Path(sys.executable).with_name("studio"))
 CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--use-gl=swiftshader", "--enable-unsafe-swiftshader",
                  "--disable-background-networking", "--disable-component-update", "--disable-sync",
                  "--no-first-run"]
+# /usr/bin/chromium without CAP_SYS_NICE (see the script): run as root, its browser and GPU
+# processes otherwise renice themselves to -8 and starve the studio they are testing.
+CHROMIUM = str(ROOT / "tools" / "chromium-unprivileged") if shutil.which("setpriv") else "/usr/bin/chromium"
+
+
+def launch_chromium(playwright, **kw):
+    """Headless Chromium (Playwright's sync API) as every test, bench and screenshot tool
+    runs it: Debian's build, software WebGL, no priority of its own."""
+    return playwright.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS, **kw)
 
 
 def free_port() -> int:
