@@ -76,6 +76,9 @@ class FinetuneConfig:
     skip_before: bool = False         # the before-evaluation can be skipped to save time
     eval_random_socket: bool = False  # also evaluate after with the socket moved per trial
     yaw_weight: float = 4.0           # weight of the Δψ loss term, as in the generalist's last stage
+    # Encoder stages kept as the generalist has them (TrainConfig.freeze_stages; 0 = train all):
+    # a step then skips their backward pass.
+    freeze_stages: int = 0
 
     def __post_init__(self):
         if not (0.0 <= self.wiggle_fraction and 0.0 <= self.rollout_fraction
@@ -88,6 +91,11 @@ class FinetuneConfig:
         if self.rollout_fraction > 0 and int(self.steps) < int(self.rollout_rounds):
             raise ValueError(f"steps ({self.steps}) must be at least rollout_rounds ({self.rollout_rounds}): "
                              f"every round trains")
+        from policy.resnet import ResNet18GN
+
+        if not 0 <= int(self.freeze_stages) <= len(ResNet18GN.STAGES):
+            raise ValueError(f"freeze_stages must be within 0..{len(ResNet18GN.STAGES)} (stem, layer1..layer4), "
+                             f"got {self.freeze_stages}")
         if not 0 <= int(self.eval_seed) < ROLLOUT_SEED_BASE or int(self.seed) < 0:
             raise ValueError(f"eval_seed must be within 0..{ROLLOUT_SEED_BASE - 1} (above it lie the rollout "
                              f"attempts' seeds) and seed >= 0, got {self.eval_seed} and {self.seed}")
@@ -216,7 +224,7 @@ def finetune(spec: ObjectSpec, init_ckpt: str | Path, out_ckpt: str | Path, work
         tcfg = TrainConfig(steps=steps, batch=cfg.batch, lr=cfg.lr, warmup=min(50, steps // 10),
                            device=cfg.device, seed=cfg.seed, ckpt_every=max(50, steps // 4),
                            threads=cfg.threads, val_every=steps, show_progress=False, resume=False,
-                           yaw_weight=cfg.yaw_weight)
+                           yaw_weight=cfg.yaw_weight, freeze_stages=cfg.freeze_stages)
         done_steps = (cfg.steps * r) // rounds
         summary = train(tcfg, None, ds, out_ckpt, init_ckpt=init_r, cancel=cancel,
                         progress=lambda step, tot, loss, val: prog("train", done_steps + step, cfg.steps,

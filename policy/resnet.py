@@ -139,6 +139,27 @@ class ResNet18GN(nn.Module):
                 if isinstance(m, BasicBlock):
                     nn.init.zeros_(m.gn2.weight)
 
+    #: The trunk in input order, for freezing a prefix of it (fine-tuning): the stem
+    #: (conv1 + gn1), then the four residual stages.
+    STAGES = (("conv1", "gn1"), ("layer1",), ("layer2",), ("layer3",), ("layer4",))
+
+    def freeze_stages(self, k: int) -> int:
+        """Stop gradients in the first `k` entries of :attr:`STAGES` (0 = train all).
+
+        Their weights stay as loaded and autograd never walks back through them (the input
+        needs no gradient), so a step skips their backward pass: on the early, full-
+        resolution stages that is most of the encoder's backward cost. Returns the number
+        of parameters frozen."""
+        if not 0 <= k <= len(self.STAGES):
+            raise ValueError(f"freeze_stages must be within 0..{len(self.STAGES)}, got {k}")
+        n = 0
+        for names in self.STAGES[:k]:
+            for name in names:
+                for p in getattr(self, name).parameters():
+                    p.requires_grad_(False)
+                    n += p.numel()
+        return n
+
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """(N, 3, H, W) float RGB in [0, 1] → (N, 8·width) pooled features."""
         if x.dim() != 4 or x.shape[1] != self.conv1.in_channels:

@@ -49,7 +49,7 @@ from .augment import augment
 from .checkpoint import (CheckpointError, load_checkpoint, read_train_state, restore_train_state,
                          save_checkpoint, save_train_state)
 from .model import DeltaPolicy, PolicyConfig, compute_delta_stats
-from .resnet import load_imagenet_safetensors
+from .resnet import ResNet18GN, load_imagenet_safetensors
 
 ProgressFn = Callable[[int, int, float, "dict[str, Any] | None"], None]
 
@@ -91,6 +91,9 @@ class TrainConfig:
         to unseen plugs.
     yaw_weight: weight of the Δψ loss term relative to x, y, z (the socket's yaw is a
         small cue next to its position, and is learnt last).
+    freeze_stages: keep the first k encoder stages (stem, layer1, ..., see
+        ``ResNet18GN.STAGES``) as loaded (0 = train everything): a step then skips their
+        backward pass. For fine-tuning from a checkpoint, whose early features already fit.
     """
 
     steps: int = 2000
@@ -122,6 +125,12 @@ class TrainConfig:
     show_progress: bool = True
     mask_round_yaw: bool = True
     yaw_weight: float = 1.0
+    freeze_stages: int = 0
+
+    def __post_init__(self):
+        if not 0 <= int(self.freeze_stages) <= len(ResNet18GN.STAGES):
+            raise ValueError(f"freeze_stages must be within 0..{len(ResNet18GN.STAGES)} (stem, layer1..layer4), "
+                             f"got {self.freeze_stages}")
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -135,7 +144,7 @@ class TrainConfig:
 # Fields whose change makes a resumed run a different run (refused instead of silently mixed).
 _RESUME_LOCKED = ("batch", "lr", "weight_decay", "warmup", "min_lr_frac", "grad_clip", "ema",
                   "ema_decay", "seed", "val_fraction", "val_block", "mask_round_yaw",
-                  "yaw_weight")
+                  "yaw_weight", "freeze_stages")
 
 
 def resolve_device(spec: str) -> torch.device:
@@ -519,6 +528,8 @@ def _train(tcfg, policy_cfg, dataset, out_ckpt, init_ckpt, val_dataset, progress
             model.set_normalization(compute_delta_stats(dataset_deltas(dataset, train_idx)))
 
     model.to(dev)
+    if tcfg.freeze_stages:      # before the optimizer and DDP: both take only trainable weights
+        model.encoder.freeze_stages(int(tcfg.freeze_stages))
     bf16 = use_bf16(tcfg, dev)
     if dev.type == "cuda" or bf16:      # the bf16 CPU kernels (oneDNN AMX) want NHWC too
         model = model.to(memory_format=torch.channels_last)

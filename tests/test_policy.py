@@ -450,6 +450,22 @@ def test_cancel_saves_and_finetune_keeps_normalisation(tmp_path):
         train(tiny_train_cfg(steps=1), tiny_cfg(hidden=32), ds, tmp_path / "x.safetensors", init_ckpt=out)
 
 
+def test_finetune_with_frozen_stages_keeps_them_and_trains_the_rest(tmp_path):
+    """freeze_stages=2: the stem and layer1 of the shipped weights are those of the init
+    checkpoint, bit for bit (EMA included); the later stages and the head moved."""
+    init = tmp_path / "g.safetensors"
+    train(tiny_train_cfg(steps=2), tiny_cfg(), Squares(64), init)
+    ft = tmp_path / "ft.safetensors"
+    train(tiny_train_cfg(steps=4, freeze_stages=2), None, Squares(64, seed=1), ft, init_ckpt=init)
+    a, b = load_checkpoint(init)[0].state_dict(), load_checkpoint(ft)[0].state_dict()
+    frozen = [k for k in a if k.startswith(("encoder.conv1.", "encoder.gn1.", "encoder.layer1."))]
+    assert frozen and all(torch.equal(a[k], b[k]) for k in frozen)
+    moved = [k for k in a if k.startswith(("encoder.layer2.", "head.")) and not torch.equal(a[k], b[k])]
+    assert any(k.startswith("encoder.layer2.") for k in moved) and any(k.startswith("head.") for k in moved)
+    with pytest.raises(ValueError, match="freeze_stages must be within 0..5"):
+        tiny_train_cfg(freeze_stages=6)
+
+
 def test_validate_reports_mm_and_degrees():
     m = normed_policy(tiny_cfg("mse"))
     v = validate(m, Squares(20), range(20), batch=8)

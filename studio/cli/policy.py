@@ -129,6 +129,14 @@ def cmd_train(a) -> int:
         check_world(a.batch, world()[1])
     except ValueError as e:
         die(str(e))
+    try:                                  # every setting checked before the data is read
+        tcfg = TrainConfig(steps=a.steps, batch=a.batch, lr=a.lr, device=a.device, seed=a.seed,
+                           ckpt_every=a.ckpt_every, val_every=a.val_every, ship_fp16=a.ship_fp16,
+                           max_wall_s=a.max_wall_s, renormalize=False, threads=a.threads,
+                           yaw_weight=a.yaw_weight, mask_round_yaw=not a.keep_round_yaw, precision=a.precision,
+                           freeze_stages=a.freeze_stages)
+    except ValueError as e:
+        die(f"train: {e}")
     if a.device.startswith("cuda"):
         cli_device(a.device)
     kinds = a.kinds.split(",") if a.kinds else None
@@ -142,10 +150,6 @@ def cmd_train(a) -> int:
     if a.init is None:
         pcfg = PolicyConfig(head=a.head, width=a.width, image_size=a.image_size, pool=a.pool,
                             augment=AugmentConfig(color=not a.no_color_aug, shift_px=a.shift_px))
-    tcfg = TrainConfig(steps=a.steps, batch=a.batch, lr=a.lr, device=a.device, seed=a.seed,
-                       ckpt_every=a.ckpt_every, val_every=a.val_every, ship_fp16=a.ship_fp16,
-                       max_wall_s=a.max_wall_s, renormalize=False, threads=a.threads,
-                       yaw_weight=a.yaw_weight, mask_round_yaw=not a.keep_round_yaw, precision=a.precision)
     try:
         summary = train(tcfg, pcfg, ds, a.out, init_ckpt=a.init)
     except (ValueError, RuntimeError) as e:
@@ -251,7 +255,8 @@ def cmd_finetune(a) -> int:
     try:
         cfg = FinetuneConfig(steps=a.steps, lr=a.lr, eval_trials=a.eval_trials, seed=a.seed, device=a.device,
                              sim_minutes=a.sim_minutes, skip_before=a.skip_before, yaw_weight=a.yaw_weight,
-                             rollout_fraction=a.rollout_fraction, rollout_rounds=a.rollout_rounds)
+                             rollout_fraction=a.rollout_fraction, rollout_rounds=a.rollout_rounds,
+                             freeze_stages=a.freeze_stages)
     except ValueError as e:
         die(f"finetune: {e}")
     last = {"stage": None}
@@ -301,6 +306,8 @@ def register(sub, groups) -> None:
     config_arg(s, FinetuneConfig, "rollout_rounds",
                "DAgger rounds: each collects rollouts with the last round's model, then trains")
     config_arg(s, FinetuneConfig, "yaw_weight", "weight of the Δψ loss term")
+    config_arg(s, FinetuneConfig, "freeze_stages",
+               "keep the first K encoder stages (stem, layer1, ...) as the init checkpoint has them")
     config_arg(s, FinetuneConfig, "skip_before", "skip the zero-shot evaluation before fine-tuning")
     config_arg(s, FinetuneConfig, "seed")
     config_arg(s, FinetuneConfig, "device", choices=devices)
@@ -334,6 +341,8 @@ def register(sub, groups) -> None:
     config_arg(s, PolicyConfig, "image_size")
     s.add_argument("--no-color-aug", action="store_true")
     config_arg(s, TrainConfig, "yaw_weight", "weight of the Δψ loss term relative to x, y, z")
+    config_arg(s, TrainConfig, "freeze_stages",
+               "keep the first K encoder stages (stem, layer1, ...) as --init has them (0 = train all)")
     s.add_argument("--keep-round-yaw", action="store_true",
                    help="train on the Δψ label (0) of round pairs too (default: that term is dropped)")
     s.add_argument("--shift-px", type=int, default=2)

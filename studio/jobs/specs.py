@@ -34,6 +34,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 from data.collect import CollectConfig
 from policy.evaluate import EvalConfig
 from policy.finetune import MAX_ROUNDS, ROLLOUT_SEED_BASE, FinetuneConfig
+from policy.resnet import ResNet18GN
 from policy.rollout import CONTROLLERS
 from policy.train import TrainConfig
 from sim.files import atomic_write_json
@@ -99,6 +100,8 @@ class FinetuneParams(_Params):
     batch: int = Field(FinetuneConfig.batch, ge=1, le=1024)
     lr: float = _f(FinetuneConfig.lr, 1e-7, 1.0)
     yaw_weight: float = _f(FinetuneConfig.yaw_weight, 0.0, 100.0)
+    freeze_stages: int = Field(FinetuneConfig.freeze_stages, ge=0, le=len(ResNet18GN.STAGES),
+                               description="encoder stages kept as the init checkpoint has them")
     eval_trials: int = Field(FinetuneConfig.eval_trials, ge=1, le=200)
     eval_seed: int = Field(FinetuneConfig.eval_seed, ge=0, le=ROLLOUT_SEED_BASE - 1)
     skip_before: bool = FinetuneConfig.skip_before
@@ -113,7 +116,7 @@ class FinetuneParams(_Params):
 
     def config_fields(self) -> dict:
         return {k: getattr(self, k) for k in ("sim_minutes", "wiggle_fraction", "rollout_fraction", "rollout_rounds",
-                                              "steps", "eval_seed")}
+                                              "steps", "eval_seed", "freeze_stages")}
 
 
 class EvalParams(_Params):
