@@ -6,8 +6,12 @@ holds free but has not given back).
     MUJOCO_GL=egl .venv/bin/python tools/ws_reconnect_probe.py [--rounds 4] [--per-round 100]
         [--glibc-defaults]
 
-Prints one JSON line. The finding (docs/RELIABILITY.md): Python objects stay flat, the RSS
-step is free heap memory glibc keeps (its dynamic mmap threshold), fixed by `studio.malloc`.
+Prints one JSON line. What it shows and what it hides (docs/RELIABILITY.md): the RSS step
+of the first reconnects is free heap that glibc keeps (its dynamic mmap threshold, fixed by
+`studio.malloc`). Its object counts stay flat because it calls ``gc.collect()`` before
+counting, and that collection is what frees the per-client reference cycle of viser's
+connection handler (broken since in `studio.web._clearing_frame`): for the leak itself use
+`studio.malloc.memory_report` (``STUDIO_MEMORY_DUMP``, SIGUSR1) on a real `studio serve`.
 """
 from __future__ import annotations
 
