@@ -60,6 +60,15 @@ def uses_ray(workers: int, address: str | None) -> bool:
     return workers > 1 or address is not None
 
 
+def _ray_env() -> None:
+    """Ray's settings for this process, before Ray is first imported (it reads them then)."""
+    os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")   # no phoning home
+    # Ray's core worker would otherwise install absl's failure-signal handler in the driver,
+    # which takes SIGTERM from the command's own handler (stop between units, keep what is
+    # done) and aborts the process with a stack dump instead.
+    os.environ.setdefault("RAY_DISABLE_FAILURE_SIGNAL_HANDLER", "1")
+
+
 @contextmanager
 def cluster(workers: int, address: str | None = None, *, connect_timeout_s: float = 15.0) -> Iterator[dict]:
     """Connect this process to Ray for the duration of the block: a fresh local cluster of
@@ -67,7 +76,7 @@ def cluster(workers: int, address: str | None = None, *, connect_timeout_s: floa
     least `workers` CPUs). Yields {"address", "init_s", "cpus", "local"}. Leaves a
     connection that was already open (e.g. a test session's) as it was."""
     check_workers(workers, address)
-    os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")   # no phoning home
+    _ray_env()
     import ray
 
     t0 = time.perf_counter()
@@ -162,7 +171,7 @@ def prestart(workers: int, address: str | None = None) -> None:
     with _prestart_lock:
         if _prestarted:
             return
-        os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
+        _ray_env()
         import ray
 
         if ray.is_initialized():

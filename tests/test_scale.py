@@ -91,28 +91,60 @@ def _dataset_summary(root: Path) -> dict:
 RECIPE = ["--objects", "rectangle,round-1", "--scenes", "2", "--sweep", "30", "--wiggle", "10", "--seed", "4"]
 
 
-def test_collect_dataset_on_two_workers_killed_and_resumed_matches_one_uninterrupted_run(ray_address, tmp_path):
+@pytest.fixture(scope="module")
+def ref_summary(tmp_path_factory) -> dict:
+    """The uninterrupted one-worker build of RECIPE (what the CLI runs with --workers 1)."""
     from data.recipes import Recipe, build
 
-    ref = tmp_path / "ref"       # the uninterrupted one-worker build (what the CLI runs with --workers 1)
+    ref = tmp_path_factory.mktemp("ref")
     build(Recipe(objects=["rectangle", "round-1"], scenes_per_object=2, sweep_per_scene=30, wiggle_per_scene=10,
                  seed=4), ref, log=lambda m: None)
+    return _dataset_summary(ref)
+
+
+def test_collect_dataset_on_two_workers_killed_and_resumed_matches_one_uninterrupted_run(ray_address, tmp_path,
+                                                                                      ref_summary):
     out = tmp_path / "par"
     cmd = [*STUDIO, "collect", "dataset", *RECIPE, "--out", str(out), "--workers", "2", "--ray-address", ray_address]
     proc = subprocess.Popen(cmd, env=ENV, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     t0 = time.time()
-    while not list(out.glob("*/scene*/DONE.json")) and time.time() - t0 < 90 and proc.poll() is None:
+    while not list(out.glob("*/scene*/DONE.json")) and time.time() - t0 < 180 and proc.poll() is None:
         time.sleep(0.05)
     proc.send_signal(signal.SIGKILL)        # the driver, mid-build
     proc.wait()
     n_done = len(list(out.glob("*/scene*/DONE.json")))
     assert 1 <= n_done < 4, f"the kill should land mid-build ({n_done} units done)"
     time.sleep(2.0)                         # the cluster ends the dead driver's workers
-    p = studio("collect", "dataset", *RECIPE, "--out", out, "--workers", "2", "--ray-address", ray_address)
+    # (on a loaded machine the dead driver's actors may hold the CPUs a while: a generous bound)
+    p = studio("collect", "dataset", *RECIPE, "--out", out, "--workers", "2", "--ray-address", ray_address,
+               timeout=300)
     assert p.returncode == 0, p.stderr[-2000:]
     res = json.loads(p.stdout.strip().splitlines()[-1])
     assert res["done_samples"] == res["samples_target"] == 4 * 40
-    assert _dataset_summary(out) == _dataset_summary(ref)
+    assert _dataset_summary(out) == ref_summary
+    assert not list(out.rglob("*.partial"))
+
+
+def test_collect_dataset_stopped_by_sigterm_between_units_then_finished(tmp_path, ref_summary):
+    """SIGTERM to `studio collect dataset --workers 2` (its own local cluster): it stops
+    handing out units, lets those in flight end, says so and exits 3; no Ray stack dump
+    (Ray's failure-signal handler would take the signal and abort); the same command
+    again finishes the dataset as if it had never stopped."""
+    out = tmp_path / "par"
+    cmd = [*STUDIO, "collect", "dataset", *RECIPE, "--out", str(out), "--workers", "2"]
+    proc = subprocess.Popen(cmd, env=ENV, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    t0 = time.time()
+    while not list(out.glob("*/scene*/DONE.json")) and time.time() - t0 < 180 and proc.poll() is None:
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGTERM)
+    stdout, stderr = proc.communicate(timeout=180)
+    assert proc.returncode == 3, stderr[-2000:]
+    assert "stopped by a signal" in stderr and "SIGTERM received" not in stderr, stderr[-2000:]
+    res = json.loads(stdout.strip().splitlines()[-1])
+    assert res["stopped_by_signal"] and res["done_samples"] < res["samples_target"], res
+    p = studio("collect", "dataset", *RECIPE, "--out", out)
+    assert p.returncode == 0, p.stderr[-2000:]
+    assert _dataset_summary(out) == ref_summary
     assert not list(out.rglob("*.partial"))
 
 

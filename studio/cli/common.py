@@ -132,22 +132,42 @@ def die_units(e) -> None:
     die(f"{e} (finished units are kept; rerun the same command to resume)", 1)
 
 
-def run_units(desc: str, build: Callable[[Callable], dict], bad_input: tuple = ()) -> int:
+def stop_on_signals():
+    """An Event that SIGINT, SIGTERM and SIGHUP set (a collection polls it as its cancel)."""
+    import signal
+    import threading
+
+    ev = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
+        signal.signal(sig, lambda *_: ev.set())
+    return ev
+
+
+def run_units(desc: str, build: Callable[..., dict], bad_input: tuple = ()) -> int:
     """Run a resumable unit-based build (a dataset, rollouts) with a progress bar:
-    build(progress_callback) -> its summary, printed as JSON. Exit code 1 when units
-    failed; a worker failure or an exception of `bad_input` ends with a clear error."""
+    build(progress_callback, cancel_event) -> its summary, printed as JSON. Exit code 1 when
+    units failed; a worker failure or an exception of `bad_input` ends with a clear error.
+    SIGINT, SIGTERM and SIGHUP stop it between units: no unit is handed out after, the
+    units in flight finish (on this process, a unit cut short is redone whole on the next
+    run), the summary says so and the exit code is 3."""
     from data.workers import WorkerError
 
+    stop = stop_on_signals()
     bar, cb = progress_bar(1, desc)
     try:
-        res = build(cb)
+        res = build(cb, stop)
     except bad_input as e:
         die(str(e))
     except WorkerError as e:
         die_units(e)
     finally:
         bar.close()
+    res["stopped_by_signal"] = stop.is_set()
     print(json.dumps(res))
+    if stop.is_set():
+        print(f"studio: {desc} stopped by a signal with {res['done_samples']} of {res['samples_target']} samples "
+              f"in finished units; run the same command again to finish it", file=sys.stderr)
+        return 3
     return 0 if not res["failures"] else 1
 
 

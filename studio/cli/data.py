@@ -7,18 +7,7 @@ import sys
 import time
 from pathlib import Path
 
-from studio.cli.common import config_arg, die, number, progress_bar, resolve, run_units
-
-
-def _stop_on_signals():
-    """An Event that SIGINT, SIGTERM and SIGHUP set (the collection polls it as its cancel)."""
-    import signal
-    import threading
-
-    ev = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
-        signal.signal(sig, lambda *_: ev.set())
-    return ev
+from studio.cli.common import config_arg, die, number, progress_bar, resolve, run_units, stop_on_signals
 
 
 def cmd_collect(a) -> int:
@@ -54,7 +43,7 @@ def cmd_collect(a) -> int:
     bar, cb = progress_bar(a.samples, f"{kind} {spec.name}")
     t0 = time.time()
     fn = collect_sweep if kind == "sweep" else collect_wiggle
-    stop = _stop_on_signals()     # SIGINT / SIGTERM / SIGHUP: finish the episode file, keep it
+    stop = stop_on_signals()     # SIGINT / SIGTERM / SIGHUP: finish the episode file, keep it
     try:
         res = fn(wc, out, a.samples, goal, seed=a.seed, cfg=cfg, progress=cb, cancel=stop)
     finally:
@@ -84,7 +73,8 @@ def cmd_collect_dataset(a) -> int:
     from studio.cli.policy import workers_check
 
     workers_check(a)
-    return run_units("dataset", lambda cb: build(r, a.out, progress=cb, workers=a.workers, address=a.ray_address))
+    return run_units("dataset", lambda cb, stop: build(r, a.out, progress=cb, cancel=stop, workers=a.workers,
+                                                       address=a.ray_address))
 
 
 def cmd_dataset_stats(a) -> int:

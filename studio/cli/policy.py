@@ -76,9 +76,9 @@ def cmd_collect_rollouts(a) -> int:
     ckpt = Path(a.checkpoint) if a.checkpoint else _default_checkpoint()
     if not ckpt.exists():
         die(f"checkpoint {ckpt} not found")
-    return run_units("rollouts", lambda cb: build_rollout_dataset(
+    return run_units("rollouts", lambda cb, stop: build_rollout_dataset(
         ckpt, a.objects.split(","), a.out, scenes_per_object=a.scenes, samples_per_scene=a.samples, seed=a.seed,
-        max_iters=a.max_iters, progress=cb, workers=a.workers, address=a.ray_address),
+        max_iters=a.max_iters, progress=cb, cancel=stop, workers=a.workers, address=a.ray_address),
         bad_input=(ValueError, NotADirectoryError, CheckpointError))
 
 
