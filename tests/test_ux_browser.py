@@ -15,7 +15,6 @@ the page's server-side handles (the gizmo) next to what the browser shows:
 """
 from __future__ import annotations
 
-import math
 import threading
 import time
 from pathlib import Path
@@ -24,6 +23,7 @@ import httpx
 import numpy as np
 import pytest
 
+from tools.page_gizmo import drag, project, wait_frames
 from tools.studio_server import dismiss_webgl_notice, free_port, launch_chromium
 
 pytest.importorskip("playwright.sync_api")
@@ -159,16 +159,8 @@ def _gizmo_gap_mm(studio) -> float:
 
 def _project(studio, p_world) -> tuple[float, float]:
     """World point → page pixels through the page's own camera (viser reports it)."""
-    import viser.transforms as vtf
-
     cam = next(iter(studio.view.server.get_clients().values())).camera
-    R = vtf.SO3(np.asarray(cam.wxyz)).as_matrix()          # camera → world, OpenCV axes
-    pc = R.T @ (np.asarray(p_world) - np.asarray(cam.position))
-    box = studio._canvas_box
-    f = box["height"] / 2 / math.tan(cam.fov / 2)
-    # the canvas fills the page between the left (camera) panel and the right panels
-    box = studio._canvas_box
-    return (box["x"] + box["width"] / 2 + f * pc[0] / pc[2], box["y"] + box["height"] / 2 + f * pc[1] / pc[2])
+    return project(cam, studio._canvas_box, p_world)
 
 
 def test_gizmo_on_the_tcp_after_a_typed_move_and_a_small_drag_moves_a_little(page, api, studio):
@@ -198,14 +190,9 @@ def test_gizmo_on_the_tcp_after_a_typed_move_and_a_small_drag_moves_a_little(pag
     # A retry cannot hide a jump: every press is the same 10-pixel drag, checked below.
     step = None
     for _ in range(3):
-        page.evaluate("() => new Promise(r => requestAnimationFrame(() => requestAnimationFrame(r)))")
+        wait_frames(page)
         x, y = _project(studio, tcp0[:3] + np.array([0.0, 0.0, 0.045]))
-        page.mouse.move(x, y)
-        page.mouse.down()
-        for k in range(1, 6):
-            page.mouse.move(x, y - 2 * k)
-            time.sleep(0.05)
-        page.mouse.up()
+        drag(page, (x, y), (x, y - 10))          # 5 moves of 2 px, 0.05 s apart
         try:
             step = until(step_mm, 15)
             break
