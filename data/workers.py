@@ -20,7 +20,10 @@ networks (docs/SCALE.md says how to point it at a cluster started with ``ray sta
 
 Failures: an actor that dies (a killed worker) is restarted once and its unit retried,
 so unit functions must be idempotent (the dataset units redo an unfinished unit whole).
-A unit that raises is reported as :class:`WorkerError` naming the unit.
+A unit that raises is reported as :class:`WorkerError` naming the unit. A local cluster
+that does not come up (:class:`ClusterStartError`; Ray's node start-up times out on a
+heavily loaded machine) is logged and leaves every unit to the driver: slower, same results.
+A cluster at an address that cannot be joined is an error.
 """
 from __future__ import annotations
 
@@ -41,6 +44,10 @@ _ADDRESS = re.compile(r"^(auto|(ray://)?[A-Za-z0-9_.\-\[\]:]+:\d{1,5})$")
 
 class WorkerError(RuntimeError):
     """A unit failed in a worker, or the cluster could not be reached or used."""
+
+
+class ClusterStartError(WorkerError):
+    """Ray could not start a local cluster or join the one at an address."""
 
 
 def check_workers(workers: int, address: str | None = None) -> None:
@@ -130,6 +137,7 @@ class _NotMainThreadNote(logging.Filter):
 
 
 logging.getLogger("ray._private.worker").addFilter(_NotMainThreadNote())
+_log = logging.getLogger(__name__)
 
 
 def _require_token_auth() -> None:
@@ -142,9 +150,9 @@ def _require_token_auth() -> None:
                           "(Ray's default); unset RAY_AUTH_MODE or pass --ray-address to a cluster you run")
 
 
-def _connect_error(address: str | None, e: BaseException) -> WorkerError:
+def _connect_error(address: str | None, e: BaseException) -> ClusterStartError:
     where = f"the Ray cluster at {address!r}" if address else "a local Ray cluster"
-    return WorkerError(f"cannot connect to {where}: {type(e).__name__}: {e}")
+    return ClusterStartError(f"cannot connect to {where}: {type(e).__name__}: {e}")
 
 
 # A local cluster being brought up in the background (prestart), adopted by the next
@@ -232,7 +240,7 @@ def _init_with_timeout(ray, kw: dict, timeout_s: float | None) -> None:
     th.start()
     th.join(timeout_s)
     if th.is_alive():
-        raise WorkerError(f"cannot connect to the Ray cluster at {kw.get('address')!r}: "
+        raise ClusterStartError(f"cannot connect to the Ray cluster at {kw.get('address')!r}: "
                           f"no answer within {timeout_s:.0f} s")
     if box["err"] is not None:
         raise box["err"]
@@ -445,4 +453,10 @@ def _dispatch_on_ray(units: _Units, setup, setup_args, fn, n_actors: int, addres
                 for a in actors:        # also ends units still in flight (error) and idle actors
                     ray.kill(a, no_restart=True)
     except BaseException as e:      # noqa: BLE001 - the cluster would not start: the caller raises it
-        units.fail(e if isinstance(e, WorkerError) else _connect_error(address, e))
+        err = e if isinstance(e, WorkerError) else _connect_error(address, e)
+        if address is None and isinstance(err, ClusterStartError):
+            # The driver is a worker too: a local cluster that will not come up (Ray's node
+            # start-up timing out on a loaded machine, say) costs speed, not the run.
+            _log.warning("%s; running the remaining units in this process", err)
+            return
+        units.fail(err)

@@ -156,3 +156,53 @@ def test_bad_ray_address_of_the_studio_named(monkeypatch):
     with pytest.raises(BadRequest, match=rf"eval.workers: \${RAY_ADDRESS_ENV} of the studio: --ray-address must be"):
         _check_workers("eval", 2)
     _check_workers("eval", 1)
+
+
+def _ray_daemons_under(root_pid: int) -> set[int]:
+    """PIDs of Ray's own daemons (gcs_server, raylet) that descend from `root_pid`."""
+    parent, names = {}, {}
+    for pid in filter(str.isdigit, os.listdir("/proc")):
+        try:
+            stat = Path(f"/proc/{pid}/stat").read_text()
+            exe = Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")[0].decode(errors="replace")
+        except OSError:
+            continue
+        parent[int(pid)] = int(stat.rsplit(")", 1)[1].split()[1])
+        names[int(pid)] = Path(exe).name
+    out = set()
+    for pid, name in names.items():
+        if name not in ("gcs_server", "raylet"):
+            continue
+        p = pid
+        while p > 1 and p != root_pid:
+            p = parent.get(p, 1)
+        if p == root_pid:
+            out.add(pid)
+    return out
+
+
+def test_a_job_without_an_address_brings_up_its_own_cluster_and_takes_it_down(tmp_path):
+    """Without $STUDIO_RAY_ADDRESS a 2-worker sweep job starts a local Ray cluster of its
+    own (in the job's child process, beside the unit it runs itself), ends with every
+    sample asked for, and leaves no Ray daemon behind when it ends."""
+    s = StudioServer(tmp_path, headless=True).wait()
+    try:
+        with s.client() as api:
+            assert api.post("/api/goal", json={"mode": "auto"}).status_code == 200
+            jid = _submit(api, "sweep", {"samples": 400, "seed": 3, "workers": 2, "dataset": "own"})
+            seen: set[int] = set()
+            end = time.monotonic() + 300
+            while api.get(f"/api/jobs/{jid}").json()["state"] in ("queued", "running") and time.monotonic() < end:
+                seen |= _ray_daemons_under(s.proc.pid)
+                time.sleep(0.2)
+            j = wait_job(api, jid, 10)
+            assert j["state"] == "succeeded", j["error"]
+            assert j["result"]["samples"] == 400 and j["result"]["workers"] == 2
+            assert tagged_samples(Path(s.data_dir) / "datasets" / "own", "rectangle", f"studio-job-{jid}")[0] == 400
+            assert seen, "the job never started a Ray cluster of its own"
+            deadline = time.monotonic() + 20
+            while (left := seen & _ray_daemons_under(s.proc.pid)) and time.monotonic() < deadline:
+                time.sleep(0.5)
+            assert not left, f"Ray daemons {sorted(left)} outlived the job"
+    finally:
+        s.stop()

@@ -282,6 +282,24 @@ def test_a_unit_failing_in_the_driver_or_an_actor_is_named():
     assert "unit #39 failed" in r["error"] and "bad unit 39" in r["error"], r
 
 
+def test_a_local_cluster_that_will_not_start_leaves_every_unit_to_the_driver():
+    """Ray's node start-up can time out on a loaded machine ("The current node timed out
+    during startup", seen under a load of 9 on 2 cores): the driver, a worker itself, runs
+    every unit and says why; the results are those of any other run."""
+    code = ("import json, logging\nfrom data import workers\n"
+            "def boom(ray, kw, timeout_s):\n    raise Exception('The current node timed out during startup.')\n"
+            "workers._init_with_timeout = boom\n"
+            "def setup():\n    return {}\n"
+            "def sq(state, x):\n    return x * x\n"
+            "print(json.dumps(workers.map_units(setup, (), sq, list(range(6)), workers=2)))\n")
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=ENV, cwd=ROOT, timeout=60,
+                       check=False)
+    assert p.returncode == 0, p.stderr[-2000:]
+    assert json.loads(p.stdout.strip().splitlines()[-1]) == [x * x for x in range(6)]
+    assert "cannot connect to a local Ray cluster: Exception: The current node timed out during startup" in p.stderr
+    assert "running the remaining units in this process" in p.stderr
+
+
 def test_a_local_cluster_is_refused_without_rays_token_authentication():
     """Ray binds its ports on every interface; without its token nothing may start."""
     p = subprocess.run([sys.executable, "-c", "from data.workers import cluster, WorkerError\n"
