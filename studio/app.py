@@ -438,6 +438,9 @@ class StudioApp:
             "camera": wc.cfg.camera(),
             "target": None if self.target is None else [round(float(x), 6) for x in self.target],
             "target_source": self.target_source,
+            # where a jog step or a gizmo drag starts from (studio.ops_teleop.jog_base)
+            "jog_base": [round(float(x), 6) for x in ops_teleop.jog_base(
+                p, self.target if self.mode == "teleop" else None, wc.cfg.track_deadband_m, wc.cfg.max_push_m)],
             "speed": self.speed, "limits": {k: list(v) for k, v in self.limits.items()},
             "goal": goal_dict(self.goal),
             "recording": dict(self.rec), "policy": dict(self.policy),

@@ -21,6 +21,33 @@ DEFAULT_LIMITS = {"x": (0.30, 0.78), "y": (-0.32, 0.32), "z": (0.0, 0.40),
 MAX_TELEOP_SPEED = 0.15      # m/s, the Workcell's own cap
 
 
+# How far past the servo's own tolerances (below) an arm still counts as resting at its target.
+REST_SLACK_M = 0.0005
+REST_YAW_RAD = math.radians(1.0)
+
+
+def jog_base(tcp, target, track_deadband_m: float, max_push_m: float) -> np.ndarray:
+    """The pose (x, y, z, psi), world, m / rad, that a relative teleop input (a jog step, a
+    gizmo drag) starts from: the last teleop target when the arm rests at it as far as the
+    servo is concerned (xy within its dead band `track_deadband_m`, z within the push it
+    allows below contact `max_push_m`, yaw within 1°, each plus a small slack), else the
+    measured TCP (an arm still on its way, or held off by contact: a step from where it
+    is, never a jump).
+
+    Why not always the measured TCP: the tip rests up to the dead band (1.5 mm) off its
+    target, so every step re-based there shifted the arm by that offset, and a closed
+    pattern of 1 mm jogs ended 4.6 mm from its start (`bench/bench_teleop.py`)."""
+    tcp = np.asarray(tcp, float)
+    if target is None:
+        return tcp.copy()
+    t = np.asarray(target, float)
+    d = t - tcp
+    if (math.hypot(d[0], d[1]) <= track_deadband_m + REST_SLACK_M and abs(d[2]) <= max_push_m + REST_SLACK_M
+            and abs(math.remainder(d[3], 2 * math.pi)) <= REST_YAW_RAD):
+        return t.copy()
+    return tcp.copy()
+
+
 def clamp(limits: dict, pose: np.ndarray) -> tuple[np.ndarray, bool]:
     """pose (4,) clamped into limits {x|y|z|yaw: (lo, hi)}; and whether it was moved."""
     out = pose.copy()

@@ -205,3 +205,38 @@ def test_teleop_recording_labelled_success_by_its_file(app):
         app.call("ds_outcome", "api", dataset="labelled", file=r["files"][0], outcome="maybe")
     with pytest.raises(NotFound):
         app.call("ds_outcome", "api", dataset="labelled", file="nope.mcap", outcome="failure")
+
+
+def _rest(app, timeout=30.0) -> dict:
+    """The snapshot once the TCP has stopped moving (< 0.02 mm over 0.3 s of wall time)."""
+    end, prev = time.monotonic() + timeout, None
+    while time.monotonic() < end:
+        time.sleep(0.3)
+        s = app.snapshot()
+        if prev is not None and max(abs(a - b) for a, b in zip(s["tcp_pose"], prev)) < 2e-5:
+            return s
+        prev = s["tcp_pose"]
+    raise AssertionError("the arm did not come to rest")
+
+
+def test_a_closed_pattern_of_jog_steps_closes(app):
+    """x+, y+, x-, y- by 1 mm from the jog base: the arm rests up to the servo's dead band
+    off its target, and steps re-based on the measured TCP walked off by that much each
+    (bench_teleop: 4.6 mm over 18 steps); from the target they return exactly."""
+    from studio.ops_teleop import jog_base
+
+    app.call("take_control", "web-9")
+    app.call("teleop_target", "web-9", pose=[0.52, 0.03, 0.22, 0.1], speed=0.05)
+    s = _rest(app)
+    start = s["target"]
+    assert s["jog_base"] == pytest.approx(start)        # resting at its target: the base is the target
+    for axis, sign in ((0, 1), (1, 1), (0, -1), (1, -1)):
+        p = list(_rest(app)["jog_base"])
+        p[axis] += sign * 0.001
+        app.call("teleop_target", "web-9", pose=p, source="jog")
+    s = _rest(app)
+    assert s["target"] == pytest.approx(start, abs=1e-9)
+    # an arm still on its way (or held off) is jogged from where it is, never from a far target
+    far = [0.60, 0.03, 0.22, 0.1]
+    assert jog_base(s["tcp_pose"], far, 0.0015, 0.003) == pytest.approx(s["tcp_pose"])
+    app.call("teleop_stop", "web-9")

@@ -94,10 +94,11 @@ class TeleopPanel(Panel):
             self._typed_dirty = True
 
     def jog(self, event, label: str) -> None:
-        """One step of the chosen size (mm, or degrees for yaw) from the measured TCP."""
+        """One step of the chosen size (mm, or degrees for yaw) from the measured TCP, or from
+        the last target when the arm rests at it (the snapshot's ``jog_base``)."""
         step = float(self.step.value)
         axis, sign = label[:-1], (1.0 if label.endswith("+") else -1.0)
-        p = list(self.ctx.app.snapshot()["tcp_pose"])
+        p = list(self.ctx.app.snapshot()["jog_base"])
         if axis == "yaw":
             p[3] += sign * math.radians(step)
         else:
@@ -106,10 +107,11 @@ class TeleopPanel(Panel):
 
     def send_target(self, event, pose, source: str = "panel") -> None:
         """A teleop target from this client. A gizmo event (it carries a drag `phase`) is
-        re-anchored on the TCP measured when the drag started (see GizmoAnchor)."""
+        re-anchored on the snapshot's ``jog_base`` when the drag started (see GizmoAnchor):
+        the measured TCP, or the last target when the arm rests at it."""
         phase = getattr(event, "phase", None)
         if phase is not None:
-            pose = self._anchor.target(phase, pose, self.ctx.app.snapshot()["tcp_pose"])
+            pose = self._anchor.target(phase, pose, self.ctx.app.snapshot()["jog_base"])
             source = "gizmo"
         self.ctx.run(event, "teleop_target", pose=pose, speed=float(self.speed.value) / 1000, source=source)
 
