@@ -90,3 +90,7 @@ for f in sim/library/train/round-peg-*.toml $(grep -l "^symmetry = 0" "$R"/objec
   "$R/round_wiggle" "$R/round_topface" --init "$R/universe_u4.safetensors" --out "$R/universe_u5.safetensors" \
   --steps 3000 --batch 32 --lr 1e-4 --yaw-weight 2 --ckpt-every 250 --val-every 1500 --seed 25 \
   --precision bf16 --threads "${THREADS:-1}" --preload --fraction 0.7
+# Session 10 tried u6 = u5 + 2,500 steps on fresh data (new scenes of the paper objects, 100
+# objects of a second universe, seed 5000, top-face and round wiggle; results/universe/run_u6.sh):
+# 184/200 on validation against u5's 185, so u5 stays the default and this script ends at u5
+# (docs/RESULTS.md, "Session 10").
