@@ -77,8 +77,10 @@ class FinetuneConfig:
     eval_random_socket: bool = False  # also evaluate after with the socket moved per trial
     yaw_weight: float = 4.0           # weight of the Δψ loss term, as in the generalist's last stage
     # Encoder stages kept as the generalist has them (TrainConfig.freeze_stages; 0 = train all):
-    # a step then skips their backward pass.
-    freeze_stages: int = 0
+    # a step then skips their backward pass. 3 (stem, layer1, layer2) chosen on two
+    # validation objects: the same after-tables as 0, training 26-33 % faster
+    # (docs/RESULTS.md, "Session 10").
+    freeze_stages: int = 3
 
     def __post_init__(self):
         if not (0.0 <= self.wiggle_fraction and 0.0 <= self.rollout_fraction
