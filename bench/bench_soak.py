@@ -14,8 +14,8 @@ Starts `studio serve` (page + API) on free ports and runs, for --minutes:
 Measured: server RSS after a warm-up minute (or a tenth of the run when shorter) and at the
 end (growth %), threads and file descriptors, the sim's real-time factor over the run
 (t_sim_total advance / wall time; 1.0 = real time), API errors and p50 / p99 latency. The
-30-minute soak is the reliability goal; `--minutes 1` is the CI-size form. Prints one JSON
-object and writes it to --out.
+30-minute soak is the reliability goal; `tests/test_soak.py` runs the same `soak()` for 10
+minutes in CI (with the page) and checks it. Prints one JSON object and writes it to --out.
 
 `--reconnects N`: instead of the soak, websocket reconnects alone (connect, first message,
 close), 20 to warm up, then --rounds rounds of N, with the server's RSS, threads and file
@@ -33,6 +33,7 @@ import argparse
 import asyncio
 import json
 import os
+import shutil
 import sys
 import tempfile
 import threading
@@ -45,7 +46,7 @@ sys.path.insert(0, str(ROOT))
 import httpx  # noqa: E402
 import numpy as np  # noqa: E402
 
-from tools.studio_server import CHROMIUM_ARGS, StudioServer  # noqa: E402
+from tools.studio_server import StudioServer, launch_chromium  # noqa: E402
 
 
 def proc_counts(pid: int) -> dict:
@@ -164,7 +165,7 @@ def browser(page_url: str, stop: threading.Event, out: dict) -> None:
         from playwright.sync_api import sync_playwright
 
         with sync_playwright() as p:
-            b = p.chromium.launch(executable_path="/usr/bin/chromium", args=CHROMIUM_ARGS)
+            b = launch_chromium(p)
             pg = b.new_page()
             pg.goto(page_url)
             out["browser"] = "open"
@@ -175,46 +176,25 @@ def browser(page_url: str, stop: threading.Event, out: dict) -> None:
         out["browser"] = f"failed: {type(e).__name__}: {e}"[:300]
 
 
-def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--minutes", type=float, default=30.0)
-    ap.add_argument("--pollers", type=int, default=3)
-    ap.add_argument("--websockets", type=int, default=1)
-    ap.add_argument("--browser", action="store_true", help="also the page in headless Chromium")
-    ap.add_argument("--out", default=None, help="default: results/studio/bench_soak.json, "
-                                                "with --reconnects results/bench/reconnect.json")
-    ap.add_argument("--reconnects", type=int, default=0, help="reconnects per round (no soak)")
-    ap.add_argument("--rounds", type=int, default=4)
-    a = ap.parse_args()
+def soak(minutes: float, pollers: int = 3, websockets: int = 1, with_browser: bool = False,
+         env: dict | None = None) -> dict:
+    """One soak of `studio serve` (see the module docstring); the measured figures."""
     import viser
 
-    if a.reconnects:
-        from studio.malloc import KEEP_DEFAULTS_ENV
-        from studio.web import KEEP_CYCLES_ENV
-
-        res = {"reconnects_per_round": a.reconnects, "rounds": a.rounds}
-        for name, env in (("glibc_defaults_cycles_kept", {KEEP_DEFAULTS_ENV: "1", KEEP_CYCLES_ENV: "1"}),
-                          ("fixed_thresholds_cycles_kept", {KEEP_CYCLES_ENV: "1"}),
-                          ("glibc_defaults", {KEEP_DEFAULTS_ENV: "1"}),
-                          ("studio_default", {})):
-            res[name] = reconnect_rounds(a.reconnects, a.rounds, env)
-        res["load_avg_1min"] = round(os.getloadavg()[0], 1)
-        return _write(res, a.out or str(ROOT / "results" / "bench" / "reconnect.json"))
-
-    total_s = a.minutes * 60.0
+    total_s = minutes * 60.0
     warm_s = min(60.0, total_s / 10)
     tmp = Path(tempfile.mkdtemp(prefix="soak-"))
-    s = StudioServer(tmp).wait()
+    s = StudioServer(tmp, env=env).wait()
     stop = threading.Event()
-    lat, errors, ws_counts, extra = [], [], [{} for _ in range(a.websockets + 1)], {}
+    lat, errors, ws_counts, extra = [], [], [{} for _ in range(websockets + 1)], {}
     threads = [threading.Thread(target=poller, args=(s.api, stop, lat, errors, i), daemon=True)
-               for i in range(a.pollers)]
+               for i in range(pollers)]
     url = f"ws://127.0.0.1:{s.port}"
-    for i in range(a.websockets + 1):
+    for i in range(websockets + 1):
         threads.append(threading.Thread(
-            target=lambda i=i: asyncio.run(ws_client(url, viser.__version__, stop, ws_counts[i], i == a.websockets)),
+            target=lambda i=i: asyncio.run(ws_client(url, viser.__version__, stop, ws_counts[i], i == websockets)),
             daemon=True))
-    if a.browser:
+    if with_browser:
         threads.append(threading.Thread(target=browser, args=(s.page, stop, extra), daemon=True))
     try:
         for t in threads:
@@ -233,10 +213,11 @@ def main() -> int:
         for t in threads:
             t.join(15)
         s.stop()
+        shutil.rmtree(tmp, ignore_errors=True)
     run_lat = np.array(lat[n_lat0:]) * 1000.0
     res = {
-        "minutes": a.minutes, "measured_s": round(w1 - w0, 1), "warmup_s": warm_s, "pollers": a.pollers,
-        "websockets": a.websockets, "browser": extra.get("browser", "off"),
+        "minutes": minutes, "measured_s": round(w1 - w0, 1), "warmup_s": warm_s, "pollers": pollers,
+        "websockets": websockets, "browser": extra.get("browser", "off"),
         "rss_mb_start": p0["rss_mb"], "rss_mb_end": p1["rss_mb"],
         "rss_growth_pct": round(100.0 * (p1["rss_mb"] - p0["rss_mb"]) / p0["rss_mb"], 2),
         "threads": [p0["threads"], p1["threads"]], "fds": [p0["fds"], p1["fds"]],
@@ -250,6 +231,34 @@ def main() -> int:
         "ws_mb": [round(w.get("bytes", 0) / 1e6, 1) for w in ws_counts], "samples": samples,
         "load_avg_1min": round(os.getloadavg()[0], 1),
     }
+    return res
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--minutes", type=float, default=30.0)
+    ap.add_argument("--pollers", type=int, default=3)
+    ap.add_argument("--websockets", type=int, default=1)
+    ap.add_argument("--browser", action="store_true", help="also the page in headless Chromium")
+    ap.add_argument("--out", default=None, help="default: results/studio/bench_soak.json, "
+                                                "with --reconnects results/bench/reconnect.json")
+    ap.add_argument("--reconnects", type=int, default=0, help="reconnects per round (no soak)")
+    ap.add_argument("--rounds", type=int, default=4)
+    a = ap.parse_args()
+    if a.reconnects:
+        from studio.malloc import KEEP_DEFAULTS_ENV
+        from studio.web import KEEP_CYCLES_ENV
+
+        res = {"reconnects_per_round": a.reconnects, "rounds": a.rounds}
+        for name, env in (("glibc_defaults_cycles_kept", {KEEP_DEFAULTS_ENV: "1", KEEP_CYCLES_ENV: "1"}),
+                          ("fixed_thresholds_cycles_kept", {KEEP_CYCLES_ENV: "1"}),
+                          ("glibc_defaults", {KEEP_DEFAULTS_ENV: "1"}),
+                          ("studio_default", {})):
+            res[name] = reconnect_rounds(a.reconnects, a.rounds, env)
+        res["load_avg_1min"] = round(os.getloadavg()[0], 1)
+        return _write(res, a.out or str(ROOT / "results" / "bench" / "reconnect.json"))
+
+    res = soak(a.minutes, a.pollers, a.websockets, a.browser)
     return _write(res, a.out or str(ROOT / "results" / "studio" / "bench_soak.json"))
 
 
