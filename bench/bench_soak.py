@@ -101,21 +101,6 @@ async def ws_client(url: str, version: str, stop: threading.Event, counts: dict,
             await asyncio.sleep(2.0)
 
 
-def memory_report(s: StudioServer, dump: Path, timeout: float = 60.0) -> dict:
-    """The server's `studio.malloc.memory_report()` (SIGUSR1, $STUDIO_MEMORY_DUMP)."""
-    import signal
-
-    n = len(dump.read_text().splitlines()) if dump.exists() else 0
-    s.proc.send_signal(signal.SIGUSR1)
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        lines = dump.read_text().splitlines() if dump.exists() else []
-        if len(lines) > n:
-            return json.loads(lines[-1])
-        time.sleep(0.2)
-    raise TimeoutError(f"no memory report within {timeout} s")
-
-
 def reconnect_rounds(per_round: int, rounds: int, env: dict) -> dict:
     """One `studio serve` (page + API): 20 warm-up reconnects, then `rounds` x `per_round`;
     at the end the server's memory report: what a full garbage collection finds only
@@ -144,7 +129,7 @@ def reconnect_rounds(per_round: int, rounds: int, env: dict) -> dict:
             time.sleep(2.0)                # viser's disconnect callbacks
             after.append(proc_counts(s.proc.pid))
         wall = time.monotonic() - t0
-        rep = memory_report(s, dump)
+        rep = s.memory_report(dump)
     finally:
         s.stop()
     rss = [start["rss_mb"]] + [p["rss_mb"] for p in after]

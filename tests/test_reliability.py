@@ -590,17 +590,6 @@ def test_200_websocket_reconnects_leak_nothing(tmp_path):
     dump = tmp_path / "memory.jsonl"
     s = StudioServer(tmp_path, env={"STUDIO_MEMORY_DUMP": str(dump)}).wait()
 
-    def memory_report(s, dump):
-        n = len(dump.read_text().splitlines()) if dump.exists() else 0
-        s.proc.send_signal(signal.SIGUSR1)
-        end = time.monotonic() + 60
-        while time.monotonic() < end:
-            lines = dump.read_text().splitlines() if dump.exists() else []
-            if len(lines) > n:
-                return json.loads(lines[-1])
-            time.sleep(0.2)
-        raise TimeoutError(f"no memory report:\n{s.log()}")
-
     try:
         async def connect(n):
             for _ in range(n):
@@ -611,11 +600,11 @@ def test_200_websocket_reconnects_leak_nothing(tmp_path):
         asyncio.run(connect(20))               # warm-up: caches, thread pools
         time.sleep(2.0)
         t0, f0, m0 = _proc_counts(s.proc.pid)
-        r0 = memory_report(s, dump)            # collects the warm-up's garbage, trims
+        r0 = s.memory_report(dump)            # collects the warm-up's garbage, trims
         asyncio.run(connect(200))
         time.sleep(3.0)                        # let viser run its disconnect callbacks
         t1, f1, m1 = _proc_counts(s.proc.pid)
-        r1 = memory_report(s, dump)
+        r1 = s.memory_report(dump)
         live = r1["rss_kb_after_malloc_trim"] - r0["rss_kb_after_malloc_trim"]
         print(f"200 reconnects: threads {t0} -> {t1}, fds {f0} -> {f1}, RSS {m0} -> {m1} kB; "
               f"unreachable {r1['gc_unreachable']} {r1['garbage_types']} frames {r1['garbage_frames']}; "

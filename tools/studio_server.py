@@ -98,6 +98,21 @@ class StudioServer:
 
         return httpx.Client(base_url=self.api, timeout=timeout, headers={"X-Studio-Client": "tests"})
 
+    def memory_report(self, dump: Path, timeout: float = 60.0) -> dict:
+        """The server's `studio.malloc.memory_report()`: SIGUSR1, then the new line of `dump`
+        (the server must have been started with $STUDIO_MEMORY_DUMP = dump)."""
+        import signal
+
+        n = len(dump.read_text().splitlines()) if dump.exists() else 0
+        self.proc.send_signal(signal.SIGUSR1)
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            lines = dump.read_text().splitlines() if dump.exists() else []
+            if len(lines) > n:
+                return json.loads(lines[-1])
+            time.sleep(0.2)
+        raise TimeoutError(f"no memory report within {timeout} s:\n{self.log()}")
+
     def log(self) -> str:
         self._log.flush()
         return self.log_path.read_text()[-4000:]
