@@ -1,0 +1,60 @@
+"""rerun's web viewer, bundled in rerun-sdk, serves a rollout recording offline on loopback
+(`rerun --serve-web`, as tools/rerun_screenshot.py and docs/DATASET_VIEW.md use it): the page,
+its JS and its wasm come from the local server, analytics off (a private config that says
+so), the recording's relay listens on 127.0.0.1 only, and the server is gone when stopped.
+HTTP only: the browser part is the screenshot tool's (minutes under swiftshader)."""
+from __future__ import annotations
+
+import socket
+
+import numpy as np
+
+from data.rerun_export import record_trials
+from tools.rerun_screenshot import WebViewer, pb, trial_ticks, unpb
+
+
+def _tiny_rrd(path):
+    rng = np.random.default_rng(0)
+    ticks = [{"t_sim": 0.1 * (k + 1), "phase": [1, 2, 3][k], "p_meas": [0.5, 0.0, 0.1, 0.0],
+              "delta_p_pred": [0.01, 0.0, -0.02, 0.1], "delta_p_true": [0.012, 0.001, -0.02, 0.09],
+              "samples": rng.normal(0, 0.01, (4, 4))} for k in range(3)]
+    images = [(np.full((8, 8, 3), 40 * k, np.uint8), np.full((8, 8, 3), 80, np.uint8)) for k in range(3)]
+    return record_trials(path, [{"trial": 0, "ticks": ticks, "goal": [0.5, 0.0, 0.0, 0.0],
+                                 "object_name": "usb-3", "images": images, "success": True}])
+
+
+def _listening(port: int) -> bool:
+    with socket.socket() as s:
+        s.settimeout(2)
+        return s.connect_ex(("127.0.0.1", port)) == 0
+
+
+def test_bundled_web_viewer_serves_page_js_and_wasm_locally_with_analytics_off(tmp_path):
+    rrd = _tiny_rrd(tmp_path / "tiny.rrd")
+    trial, ticks, entities = trial_ticks(rrd)
+    assert trial == "/trials/000_usb-3" and [ph for _, ph in ticks] == [1, 2, 3]
+    assert {f"{trial}/wrist_a", f"{trial}/wrist_b", f"{trial}/summary"} <= entities
+
+    with WebViewer(rrd, tmp_path / "home") as srv:
+        status, headers, html = srv.get("/")
+        assert status == 200 and headers["Content-Type"].startswith("text/html"), headers
+        for needle in (b"re_viewer.js", b"./re_viewer_bg.wasm", b'<meta name="rerun-analytics" content="off"'):
+            assert needle in html, needle
+        status, _, js = srv.get("/re_viewer.js")
+        assert status == 200 and b"class WebHandle" in js and b"viewer_state()" in js
+        status, headers, wasm = srv.get("/re_viewer_bg.wasm", timeout=60)
+        assert status == 200 and headers["Content-Type"] == "application/wasm", headers
+        assert wasm[:4] == b"\0asm" and len(wasm) == int(headers["rerun-final-length"]) > 10_000_000
+        assert _listening(srv.grpc), "the recording's gRPC relay is not listening on 127.0.0.1"
+        assert srv.page_url().startswith(f"http://127.0.0.1:{srv.web}/?url=rerun%2Bhttp%3A%2F%2F127.0.0.1%3A")
+        assert "failed to load analytics config" not in srv.log(), srv.log()[-2000:]
+    assert srv.proc.poll() is not None
+    assert not _listening(srv.web) and not _listening(srv.grpc)
+
+
+def test_viewer_control_fields_round_trip():
+    # SetTimeCursorRequest as the screenshot tool sends it: timeline = 2, time = 3, play_state = 5
+    msg = unpb(pb(6, pb(2, pb(1, "sim_time")) + pb(3, pb(1, 2_770_000_000)) + pb(5, 1)))
+    inner = unpb(msg[6][0])
+    assert unpb(inner[2][0])[1] == [b"sim_time"] and unpb(inner[3][0])[1] == [2_770_000_000] and inner[5] == [1]
+    assert unpb(pb(1, -5))[1] == [-5]
