@@ -15,6 +15,13 @@ Rollouts, per trial under ``trials/<trial:03d>_<object>/`` (world frame z up, me
     phase                Scalars (0 direct, 1 coarse, 2 fine, 3 insert)
     success              Scalars per iteration (1 once inserted); summary: static TextDocument
 Timelines: ``sim_time`` (simulated s since the trial start) and ``iteration``.
+Each rollout file carries a rerun blueprint (`rollout_blueprint`, sent by `close_recording`):
+per trial the 3D view of its ``world/`` (the wrist images are not under ``world/`` and are not
+in it: they have no Pinhole, so a 3D view could not place them), one time-series view per Δp
+component with pred / true / spread, the phase (and success), both wrist views and the summary;
+with several trials one tab per trial and an "all trials" tab (every trial's ``world/`` in one
+3D view). The entities are named explicitly: rerun 0.47's view queries accept ``/**`` only as
+a suffix, not a wildcard inside a path (``/trials/*/delta_p/...``).
 
 Per episode, under ``episodes/<object>_<id8>/`` (world frame z up, metres):
     world/tcp          Transform3D over time (TCP pose: translation + yaw quaternion),
@@ -32,11 +39,13 @@ from __future__ import annotations
 
 import json
 import uuid
+import weakref
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
 import rerun as rr
+import rerun.blueprint as rrb
 
 from sim.pose import ominus, oplus, to_mm_deg
 
@@ -227,7 +236,141 @@ def log_trial(rec: rr.RecordingStream, trial_index: int, ticks: Sequence, *, goa
            "symmetry": int(symmetry), "goal": g.tolist(), **({"summary": dict(summary)} if summary else {})}
     rec.log(f"{base}/summary", rr.TextDocument(json.dumps(doc, indent=1, default=str), media_type="text/plain"),
             static=True)
+    _TRIALS.setdefault(rec, []).append({"base": base, "success": success, "images": images is not None,
+                                        "start": p[0, :3].tolist(), "goal": g[:3].tolist()})
     return base
+
+
+# the trials `log_trial` logged into each open recording, for the blueprint `close_recording` sends
+_TRIALS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+_DP_TITLES = {"dx_mm": "Δx mm", "dy_mm": "Δy mm", "dz_mm": "Δz mm", "dpsi_deg": "Δψ deg"}
+_SERIES_STYLE = {"pred": ([230, 80, 40], 2.0), "true": ([40, 170, 60], 2.0), "spread": ([120, 120, 200], 1.0)}
+
+
+def _eye(start, goal) -> rrb.EyeControls3D | None:
+    """An orbit camera on the middle of the approach (start TCP to goal), from the +x -y side
+    and above, far enough back to hold the whole path: rerun's own framing of the scene
+    bounds puts the goal at the bottom edge of the view."""
+    if start is None or goal is None:
+        return None
+    s_, g_ = np.asarray(start, dtype=np.float64), np.asarray(goal, dtype=np.float64)
+    target = 0.5 * (s_ + g_)
+    d = max(0.05, 1.1 * float(np.linalg.norm(s_ - g_)))
+    direction = np.array([0.75, -0.9, 0.55])
+    return rrb.EyeControls3D(kind=rrb.Eye3DKind.Orbital, position=(target + d * direction / np.linalg.norm(direction)),
+                             look_target=target, eye_up=[0.0, 0.0, 1.0])
+
+
+def _trial_views(base: str, *, success=None, images: bool = True, start=None, goal=None) -> rrb.Container:
+    """The layout of one trial: 3D world and the wrist views | Δx Δy Δz Δψ and phase | summary.
+    Colours: pred red, true green, spread (the samples' σ) thin blue; the legend is on Δx only."""
+    dp = []
+    for c, comp in enumerate(_DP_NAMES):
+        paths = {k: f"{base}/delta_p/{k}/{comp}" for k in ("pred", "true", "spread")}
+        dp.append(rrb.TimeSeriesView(
+            origin=base, name=f"{_DP_TITLES[comp]}: pred / true / spread σ", contents=list(paths.values()),
+            plot_legend=rrb.PlotLegend(corner="RightBottom", visible=c == 0),
+            overrides={p: rr.SeriesLines.from_fields(names="spread σ" if k == "spread" else k,
+                                                     colors=_SERIES_STYLE[k][0], widths=_SERIES_STYLE[k][1])
+                       for k, p in paths.items()}))
+    step = rr.components.InterpolationMode.StepAfter
+    phase = rrb.TimeSeriesView(
+        origin=base, name="phase (0 direct 1 coarse 2 fine 3 insert), success",
+        contents=[f"{base}/phase", f"{base}/success"], plot_legend=rrb.PlotLegend(corner="LeftTop"),
+        overrides={f"{base}/phase": rr.SeriesLines.from_fields(names="phase", colors=[90, 90, 90], widths=2.0,
+                                                               interpolation_mode=step),
+                   f"{base}/success": rr.SeriesLines.from_fields(names="success", colors=[40, 170, 60],
+                                                                 interpolation_mode=step)})
+    world = rrb.Spatial3DView(origin=f"{base}/world", contents="$origin/**",
+                              name="world: TCP path, goal, socket, samples", eye_controls=_eye(start, goal))
+    left = [world]
+    if images:
+        left.append(rrb.Horizontal(*(rrb.Spatial2DView(origin=f"{base}/{cam}", contents="$origin", name=cam)
+                                     for cam in ("wrist_a", "wrist_b"))))
+    name = base.rsplit("/", 1)[-1] + ("" if success is None else (" ✓" if success else " ✗"))
+    return rrb.Horizontal(
+        rrb.Vertical(*left, row_shares=[3, 2][:len(left)]),
+        rrb.Vertical(*dp, phase),
+        rrb.TextDocumentView(origin=f"{base}/summary", contents="$origin", name="summary"),
+        column_shares=[5, 5, 2], name=name)
+
+
+def rollout_blueprint(trials: Sequence[Mapping]) -> rrb.Blueprint:
+    """The layout a rollout recording opens with: for one trial its views (`_trial_views`); for
+    several, one tab per trial (the first active) after an "all trials" tab whose 3D view shows
+    every trial's ``world/`` (the TCP paths, goals, sockets in the one world frame).
+
+    trials: per trial a mapping with ``base`` (its entity path, as `log_trial` returns it),
+    optional ``success``, ``images`` (whether wrist views were logged), ``start`` and ``goal``
+    (TCP start and goal positions, m, world: where the 3D view's camera looks)."""
+    tabs = [_trial_views(t["base"], success=t.get("success"), images=t.get("images", True), start=t.get("start"),
+                         goal=t.get("goal")) for t in trials]
+    if len(tabs) == 1:
+        root = tabs[0]
+    else:
+        overview = rrb.Spatial3DView(origin="/trials", contents=[f"{t['base']}/world/**" for t in trials],
+                                     name=f"all {len(trials)} trials: world")
+        root = rrb.Tabs(overview, *tabs, active_tab=1, name="trials")
+    return rrb.Blueprint(root, rrb.BlueprintPanel(state="collapsed"), rrb.SelectionPanel(state="collapsed"),
+                         rrb.TimePanel(timeline="sim_time"), auto_layout=False, auto_views=False)
+
+
+def blueprint_views(rrd) -> list[dict]:
+    """The views of the (last) blueprint in ``rrd``, read back with rerun's own reader
+    (`rerun.chunk.RrdReader(...).blueprints()`): per view ``class`` (rerun's class identifier:
+    "3D", "2D", "TimeSeries", "TextDocument"), ``name``, ``origin`` and ``query`` (its
+    view-contents expressions), sorted by origin, class, name. Empty without a blueprint."""
+    from rerun.chunk import RrdReader
+
+    r = RrdReader(rrd)
+    bps = r.blueprints()
+    if not bps:
+        return []
+    views: dict[str, dict] = {}
+    for ch in r.stream(store=bps[-1]):
+        path = ch.entity_path
+        parts = path.strip("/").split("/")
+        if parts[0] != "view" or len(parts) not in (2, 3) or (len(parts) == 3 and parts[2] != "ViewContents"):
+            continue
+        rb = ch.to_record_batch()
+        v = views.setdefault(parts[1], {"id": parts[1], "class": None, "name": None, "origin": None, "query": []})
+        cols = {c: rb.column(c).to_pylist()[-1] for c in rb.schema.names if ":" in c}
+        for col, key in (("ViewBlueprint:class_identifier", "class"), ("ViewBlueprint:display_name", "name"),
+                         ("ViewBlueprint:space_origin", "origin"), ("ViewContents:query", "query")):
+            if cols.get(col) is not None:
+                val = cols[col]
+                v[key] = list(val) if key == "query" else val[0]
+    return sorted(views.values(), key=lambda v: (str(v["origin"]), str(v["class"]), str(v["name"])))
+
+
+def view_entities(view: Mapping, entities) -> set[str]:
+    """The entities of ``entities`` (paths, with or without the leading "/") a view's query
+    selects, by the rules of rerun's `ViewContents`: ``$origin`` substituted, ``+`` / ``-`` /
+    no prefix, a path or ``path/**`` (the subtree); the most specific matching rule wins (an
+    exact path over a subtree, a longer path over a shorter one; the last of equals)."""
+    origin = "/" + str(view.get("origin") or "").strip("/")
+    rules = []
+    for q in view.get("query") or []:
+        q = q.strip()
+        sign = q[0] if q[:1] in "+-" and q[:1] else "+"
+        expr = q[1:].strip() if q[:1] in "+-" else q
+        expr = expr.replace("$origin", origin)
+        rec = expr.endswith("/**") or expr == "**"
+        base = "/" + expr.removesuffix("**").strip("/")
+        rules.append((sign == "+", base.rstrip("/") or "/", rec))
+    out = set()
+    for e in entities:
+        e = "/" + str(e).strip("/")
+        best = None
+        for inc, base, rec in rules:
+            hit = e == base if not rec else (base == "/" or e == base or e.startswith(base + "/"))
+            if hit:
+                spec = (len(base), not rec)
+                if best is None or spec >= best[0]:
+                    best = (spec, inc)
+        if best is not None and best[1]:
+            out.add(e)
+    return out
 
 
 def open_recording(out_rrd, application_id: str = "easyinsert_studio_rollouts") -> tuple[rr.RecordingStream, Path]:
@@ -242,7 +385,12 @@ def open_recording(out_rrd, application_id: str = "easyinsert_studio_rollouts") 
 
 
 def close_recording(rec: rr.RecordingStream, tmp: Path, out_rrd) -> Path:
-    """Flush, disconnect and move the finished recording to ``out_rrd`` (atomic rename)."""
+    """Send the layout of the trials logged (`rollout_blueprint`, as the default and active
+    blueprint of the recording's application), flush, disconnect and move the finished
+    recording to ``out_rrd`` (atomic rename)."""
+    trials = _TRIALS.pop(rec, [])
+    if trials:
+        rec.send_blueprint(rollout_blueprint(trials), make_active=True, make_default=True)
     rec.flush()
     rec.disconnect()
     out = Path(out_rrd)

@@ -1,10 +1,13 @@
 """`studio eval --rrd`: every trial recorded into one rerun file, read back with rerun's own
-reader; refused with workers (the recording is made in the evaluating process)."""
+reader, with the blueprint it opens with (a tab per trial, no 2D image in a 3D view);
+refused with workers (the recording is made in the evaluating process)."""
 from __future__ import annotations
 
 import json
 import subprocess
 import sys
+
+from rrd_blueprint import assert_rollout_blueprint
 
 
 def test_eval_rrd_records_each_trial_with_views_transforms_and_delta_p(tiny_ckpt, tmp_path):
@@ -24,6 +27,7 @@ def test_eval_rrd_records_each_trial_with_views_transforms_and_delta_p(tiny_ckpt
         for needle in (f"{base}/wrist_a", f"{base}/wrist_b", f"{base}/world/tcp rows={n}", f"{base}/world/goal",
                        f"{base}/delta_p/pred/dx_mm rows={n}", f"{base}/delta_p/true/dx_mm rows={n}"):
             assert needle in summary, needle
+    assert_rollout_blueprint(out, [f"trials/{k:03d}_usb-3" for k in range(len(trials))])
     assert not list(tmp_path.glob("*.tmp"))
 
 

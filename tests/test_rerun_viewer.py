@@ -2,25 +2,32 @@
 (`rerun --serve-web`, as tools/rerun_screenshot.py and docs/DATASET_VIEW.md use it): the page,
 its JS and its wasm come from the local server, analytics off (a private config that says
 so), the recording's relay listens on 127.0.0.1 only, and the server is gone when stopped.
+The recording carries its blueprint (one trial, several trials), read back with rerun's reader.
 HTTP only: the browser part is the screenshot tool's (minutes under swiftshader)."""
 from __future__ import annotations
 
 import socket
 
 import numpy as np
+from rrd_blueprint import assert_rollout_blueprint, recording_entities
 
-from data.rerun_export import record_trials
+from data.rerun_export import blueprint_views, record_trials, view_entities
 from tools.rerun_screenshot import WebViewer, pb, trial_ticks, unpb
 
 
-def _tiny_rrd(path):
-    rng = np.random.default_rng(0)
-    ticks = [{"t_sim": 0.1 * (k + 1), "phase": [1, 2, 3][k], "p_meas": [0.5, 0.0, 0.1, 0.0],
+def _trial(k: int, spread: bool = False) -> dict:
+    rng = np.random.default_rng(k)
+    ticks = [{"t_sim": 0.1 * (i + 1), "phase": [1, 2, 3][i], "p_meas": [0.5, 0.0, 0.1, 0.0],
               "delta_p_pred": [0.01, 0.0, -0.02, 0.1], "delta_p_true": [0.012, 0.001, -0.02, 0.09],
-              "samples": rng.normal(0, 0.01, (4, 4))} for k in range(3)]
-    images = [(np.full((8, 8, 3), 40 * k, np.uint8), np.full((8, 8, 3), 80, np.uint8)) for k in range(3)]
-    return record_trials(path, [{"trial": 0, "ticks": ticks, "goal": [0.5, 0.0, 0.0, 0.0],
-                                 "object_name": "usb-3", "images": images, "success": True}])
+              "samples": rng.normal(0, 0.01, (4, 4)), **({"spread": [0.001, 0.002, 0.001, 0.01]} if spread else {})}
+             for i in range(3)]
+    images = [(np.full((8, 8, 3), 40 * i, np.uint8), np.full((8, 8, 3), 80, np.uint8)) for i in range(3)]
+    return {"trial": k, "ticks": ticks, "goal": [0.5, 0.0, 0.0, 0.0], "object_name": "usb-3", "images": images,
+            "success": True}
+
+
+def _tiny_rrd(path, n: int = 1, spread: bool = False):
+    return record_trials(path, [_trial(k, spread) for k in range(n)])
 
 
 def _listening(port: int) -> bool:
@@ -58,3 +65,32 @@ def test_viewer_control_fields_round_trip():
     inner = unpb(msg[6][0])
     assert unpb(inner[2][0])[1] == [b"sim_time"] and unpb(inner[3][0])[1] == [2_770_000_000] and inner[5] == [1]
     assert unpb(pb(1, -5))[1] == [-5]
+
+
+def test_recording_carries_its_blueprint_one_trial(tmp_path):
+    rrd = _tiny_rrd(tmp_path / "one.rrd", spread=True)
+    views = assert_rollout_blueprint(rrd, ["trials/000_usb-3"])
+    assert sorted(v["class"] for v in views) == ["2D", "2D", "3D", "TextDocument"] + ["TimeSeries"] * 5
+    # the check can fail: a 3D view of the whole trial (rerun's default) would hold the wrist images
+    paths, images, _ = recording_entities(rrd)
+    assert images == {"/trials/000_usb-3/wrist_a", "/trials/000_usb-3/wrist_b"}
+    assert images <= view_entities({"origin": "/trials", "query": ["$origin/**"]}, paths)
+    assert not images & view_entities({"origin": "/trials", "query": ["+ $origin/**", "- /trials/000_usb-3/wrist_a",
+                                                                      "-/trials/000_usb-3/wrist_b"]}, paths)
+
+
+def test_recording_carries_its_blueprint_several_trials(tmp_path):
+    rrd = _tiny_rrd(tmp_path / "three.rrd", n=3)
+    views = assert_rollout_blueprint(rrd, [f"trials/{k:03d}_usb-3" for k in range(3)])
+    assert len(views) == 1 + 3 * 9, [(v["class"], v["origin"]) for v in views]
+
+
+def test_a_recording_without_blueprint_reads_back_no_views(tmp_path):
+    import rerun as rr
+
+    rec = rr.RecordingStream("easyinsert_studio_rollouts", default_enabled=True)
+    rec.save(tmp_path / "plain.rrd")
+    rec.log("trials/000_usb-3/phase", rr.Scalars(1.0))
+    rec.flush()
+    rec.disconnect()
+    assert blueprint_views(tmp_path / "plain.rrd") == []

@@ -1,12 +1,13 @@
 """The studio's "save to rerun" (Run panel button, POST /api/run/rrd): an insertion run in a
 real `studio serve` (tiny diffusion policy, c2f controller) is saved as an .rrd with the same
-entities `studio eval --rrd` logs, read back with rerun's own reader; refused before any
+entities `studio eval --rrd` logs and its blueprint, read back with rerun's own reader; refused before any
 run and while one runs; downloadable over the API."""
 from __future__ import annotations
 
 import time
 
 import pytest
+from rrd_blueprint import assert_rollout_blueprint
 
 from tools.studio_server import StudioServer, tiny_checkpoint
 
@@ -65,6 +66,7 @@ def test_saved_run_has_the_eval_entities(api, server, tmp_path):
                    f"{base}/delta_p/pred/dx_mm rows={n}", f"{base}/delta_p/true/dpsi_deg rows={n}",
                    f"{base}/phase rows={n}", f"{base}/summary"):
         assert needle in summary, (needle, summary[:3000])
+    assert_rollout_blueprint(path, [base])
     # the same name again is refused (nothing overwritten); the file downloads over the API
     assert api.post("/api/run/rrd", json={"name": "try-1"}).status_code == 409
     d = api.get("/api/run/rrd/try-1")

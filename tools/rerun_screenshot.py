@@ -18,17 +18,17 @@ page asks for Google fonts and rerun's examples manifest; both are refused and l
 Readiness is read from the viewer itself: ``WebHandle.viewer_state()`` (the viewer-control
 ``GetStateResponse``) is polled until nothing is loading, the recording's ``sim_time`` range
 is the trial's, every entity of the file is in the viewer (``GetRecordingSchema``) and the
-default blueprint has views of the wrist images, the Δp scalars and the summary, unchanged
-over three frames. The time cursor is then put on the trial's last fine-phase
-iteration (viewer-control ``SetTimeCursor``), the time panel is made taller, the trial's entity
-is expanded in its entity tree ("Streams") and its ``wrist_a`` entity selected (checked with
-``GetSelection``), and the page is saved as ``docs/screenshots/rerun_rollout_viewer.png``.
-The rerun server is stopped at the end, whatever happened.
+viewer's views are those of the blueprint the file carries (`data.rerun_export.blueprint_views`:
+the 3D world, Δx Δy Δz Δψ, phase, both wrist views, the summary), unchanged over three frames.
+Any report a view carries (rerun's red (!) warnings, e.g. "2D visualizers require a pinhole
+ancestor") fails the run. The time cursor is then put on the trial's last fine-phase iteration
+(viewer-control ``SetTimeCursor``) and the page is saved as
+``docs/screenshots/rerun_rollout_viewer.png``. The rerun server is stopped at the end,
+whatever happened.
 
 The viewer-control messages are encoded here by hand (a few protobuf fields); their field
 numbers are rerun 0.47's ``rerun/v1alpha1/viewer_control.proto`` (read from the descriptor
-embedded in the ``rerun`` binary). The clicks (time-panel edge, tree rows) are at the positions
-of rerun 0.47's layout at 1440x900; the selection check fails loudly if they miss.
+embedded in the ``rerun`` binary). Nothing is clicked: the layout is the recording's blueprint.
 """
 from __future__ import annotations
 
@@ -265,12 +265,6 @@ def set_time_cursor(page, timeline: str, t_ns: int) -> int:
     return unpb(unpb(ans[6][0])[4][0])[1][0]  # SetTimeCursorResponse.time = 4 .time = 1
 
 
-def selected_entities(page) -> list[str]:
-    # get_selection = 23 -> GetSelectionResponse{items = 2: SelectedItem{entity = 1: {entity_path = 1}}}
-    ans = unpb(viewer_control(page, pb(23, b""))[23][0])
-    return [_s(unpb(unpb(it)[1][0]), 1) for it in ans.get(2, []) if 1 in unpb(it)]
-
-
 # ---------------------------------------------------------------- the recording
 
 
@@ -306,14 +300,6 @@ def trial_ticks(rrd: Path) -> tuple[str, list[tuple[int, int]], set[str]]:
 
 # ---------------------------------------------------------------- the screenshot
 
-# rerun 0.47 at 1440x900 (logical px): the top edge of the time panel, where it is dragged to,
-# and the rows of its entity tree once dragged: '/', 'trials/', the trial, then (expanded) its
-# children in name order: delta_p/, phase, success, summary, world/, wrist_a, wrist_b.
-TIME_PANEL_EDGE_Y, TIME_PANEL_TO_Y = 676, 540
-ROW0_Y, ROW_H = 745 - (TIME_PANEL_EDGE_Y - TIME_PANEL_TO_Y), 24
-TRIAL_ROW, WRIST_A_ROW = 2, 8
-
-
 def viewer_entities(page) -> set[str]:
     # get_recording_schema = 7: GetRecordingSchemaRequest{max_entities = 3}
     # -> GetRecordingSchemaResponse{entities = 2: RecordingEntitySchema{entity_path = 1}}
@@ -321,15 +307,15 @@ def viewer_entities(page) -> set[str]:
     return {_s(unpb(e), 1) for e in ans.get(2, [])}
 
 
-def _wait_ready(page, trial: str, ticks: list, entities: set[str], timeout: float) -> dict:
+def _wait_ready(page, ticks: list, entities: set[str], views: list[dict], timeout: float) -> dict:
     """Until the viewer holds every entity of the trial, its sim_time range is the trial's, its
-    blueprint has views of both wrist images, the Δp scalars and the summary, and all that is
-    unchanged over three frames (each poll goes through `viewer_control`, which answers after
-    the viewer's next frame: a slow software-rendered frame cannot pass for a stable state)."""
-    want = [f"{trial}/wrist_a", f"{trial}/wrist_b", f"{trial}/delta_p/pred", f"{trial}/summary"]
+    views are the file's blueprint views (class, name, origin), and all that is unchanged over
+    three frames (each poll goes through `viewer_control`, which answers after the viewer's next
+    frame: a slow software-rendered frame cannot pass for a stable state)."""
+    want = sorted((v["class"], v["name"], "/" + v["origin"].strip("/")) for v in views)
     t_range = (ticks[0][0], ticks[-1][0])
     end = time.monotonic() + timeout
-    last, stable, st, missing = None, 0, None, None
+    last, stable, st, missing, got = None, 0, None, None, None
     while time.monotonic() < end:
         if page.evaluate("() => window._handle.has_panicked()"):
             msg = page.evaluate("() => window._handle.panic_message()")
@@ -337,23 +323,28 @@ def _wait_ready(page, trial: str, ticks: list, entities: set[str], timeout: floa
         viewer_control(page, pb(3, b""))  # wait for a frame
         st = viewer_state(page)
         missing = sorted(entities - viewer_entities(page))
-        origins = " ".join(v["origin"] for v in st["views"])
+        got = sorted((v["class"], v["name"], "/" + v["origin"].strip("/")) for v in st["views"])
         ranges = [r["timelines"].get("sim_time", (None, None, None))[:2] for r in st["recordings"]]
-        ok = not st["loading"] and not missing and t_range in ranges and all(w in origins for w in want)
+        ok = not st["loading"] and not missing and t_range in ranges and got == want
         key = json.dumps([st["views"], ranges], sort_keys=True)
         stable = stable + 1 if ok and key == last else 0
         last = key
         if stable >= 3:
             return st
         time.sleep(0.5)
-    raise TimeoutError(f"the viewer did not show {want} within {timeout:.0f} s; missing entities {missing}; "
-                       f"last state: {st}")
+    raise TimeoutError(f"the viewer did not show the blueprint's views {want} within {timeout:.0f} s; "
+                       f"it shows {got}; missing entities {missing}; last state: {st}")
 
 
 def screenshot(rrd: Path, out: Path, *, time_s: float | None = None, timeout: float = 240.0) -> dict:
     from playwright.sync_api import sync_playwright
 
+    from data.rerun_export import blueprint_views
+
     trial, ticks, entities = trial_ticks(rrd)
+    views = blueprint_views(rrd)
+    if not views:
+        raise RuntimeError(f"{rrd} carries no blueprint (recorded before data/rerun_export.py sent one?)")
     if time_s is None:  # the last fine-phase iteration (phase 2), else the middle one
         fine = [t for t, ph in ticks if ph == 2]
         t_ns = fine[-1] if fine else ticks[len(ticks) // 2][0]
@@ -389,35 +380,24 @@ def screenshot(rrd: Path, out: Path, *, time_s: float | None = None, timeout: fl
                     text = page.evaluate("() => document.getElementById('center_text')?.innerText || ''")
                     raise RuntimeError(f"the viewer did not start: {text!r}; console: {console[-15:]}") from e
                 info["started_s"] = round(time.monotonic() - t0, 1)
-                st = _wait_ready(page, trial, ticks, entities, timeout)
+                st = _wait_ready(page, ticks, entities, views, timeout)
                 info["loaded_s"] = round(time.monotonic() - t0, 1)
                 info["viewer_version"] = st["version"]
-                info["views"] = [f"{v['class']} {v['origin']}" + (f" [{'; '.join(sorted(set(v['reports'])))}]"
-                                                                  if v["reports"] else "") for v in st["views"]]
+                info["views"] = [f"{v['class']} {v['origin']} {v['name']!r}" for v in st["views"]]
+                reports = {f"{v['class']} {v['origin']}": sorted(set(v["reports"])) for v in st["views"] if v["reports"]}
+                if reports:
+                    page.screenshot(path=str(out.with_name(out.stem + "_failed.png")), timeout=180_000)
+                    raise RuntimeError(f"views report problems (rerun's red (!)): {reports}")
                 got = set_time_cursor(page, "sim_time", t_ns)
                 if got != t_ns:
                     raise RuntimeError(f"time cursor at {got} ns, asked {t_ns}")
-                page.mouse.move(800, TIME_PANEL_EDGE_Y)  # make the time panel (the entity tree) taller:
-                viewer_control(page, pb(3, b""))  # hover its edge for a frame, then press and drag
-                page.mouse.down()
-                viewer_control(page, pb(3, b""))  # one frame per step: egui sees press, moves, release
-                for k in range(1, 7):
-                    page.mouse.move(800, TIME_PANEL_EDGE_Y + (TIME_PANEL_TO_Y - TIME_PANEL_EDGE_Y) * k / 6)
-                    viewer_control(page, pb(3, b""))
-                page.mouse.up()
-                viewer_control(page, pb(3, b""))
-                page.mouse.click(62, ROW0_Y + TRIAL_ROW * ROW_H)  # expand the trial in the entity tree
-                viewer_control(page, pb(3, b""))
-                page.mouse.click(115, ROW0_Y + WRIST_A_ROW * ROW_H)  # select its wrist_a entity
-                viewer_control(page, pb(3, b""))
-                sel = selected_entities(page)
-                if sel != [f"{trial}/wrist_a"]:
-                    page.screenshot(path=str(out.with_name(out.stem + "_failed.png")), timeout=180_000)
-                    raise RuntimeError(f"the entity-tree click selected {sel}, not {trial}/wrist_a (layout changed?)")
-                info["selected"] = sel
                 page.mouse.move(1060, 17)  # a blank spot of the top bar: no hover line or highlight
-                for _ in range(2):
+                for _ in range(3):
                     viewer_control(page, pb(3, b""))
+                st = viewer_state(page)
+                reports = {f"{v['class']} {v['origin']}": sorted(set(v["reports"])) for v in st["views"] if v["reports"]}
+                if reports:
+                    raise RuntimeError(f"views report problems at the time cursor: {reports}")
                 info["interacted_s"] = round(time.monotonic() - t0, 1)
                 out.parent.mkdir(parents=True, exist_ok=True)
                 page.screenshot(path=str(out), timeout=180_000)
