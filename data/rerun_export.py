@@ -343,36 +343,6 @@ def blueprint_views(rrd) -> list[dict]:
     return sorted(views.values(), key=lambda v: (str(v["origin"]), str(v["class"]), str(v["name"])))
 
 
-def view_entities(view: Mapping, entities) -> set[str]:
-    """The entities of ``entities`` (paths, with or without the leading "/") a view's query
-    selects, by the rules of rerun's `ViewContents`: ``$origin`` substituted, ``+`` / ``-`` /
-    no prefix, a path or ``path/**`` (the subtree); the most specific matching rule wins (an
-    exact path over a subtree, a longer path over a shorter one; the last of equals)."""
-    origin = "/" + str(view.get("origin") or "").strip("/")
-    rules = []
-    for q in view.get("query") or []:
-        q = q.strip()
-        sign = q[0] if q[:1] in "+-" and q[:1] else "+"
-        expr = q[1:].strip() if q[:1] in "+-" else q
-        expr = expr.replace("$origin", origin)
-        rec = expr.endswith("/**") or expr == "**"
-        base = "/" + expr.removesuffix("**").strip("/")
-        rules.append((sign == "+", base.rstrip("/") or "/", rec))
-    out = set()
-    for e in entities:
-        e = "/" + str(e).strip("/")
-        best = None
-        for inc, base, rec in rules:
-            hit = e == base if not rec else (base == "/" or e == base or e.startswith(base + "/"))
-            if hit:
-                spec = (len(base), not rec)
-                if best is None or spec >= best[0]:
-                    best = (spec, inc)
-        if best is not None and best[1]:
-            out.add(e)
-    return out
-
-
 def open_recording(out_rrd, application_id: str = "easyinsert_studio_rollouts") -> tuple[rr.RecordingStream, Path]:
     """A recording saving to ``out_rrd + ".tmp"``; `close_recording` renames it into place."""
     out = Path(out_rrd)

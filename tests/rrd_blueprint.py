@@ -3,10 +3,42 @@ back with rerun's own reader: shared by tests/test_rerun_viewer.py, tests/test_e
 tests/test_run_rrd.py."""
 from __future__ import annotations
 
-from data.rerun_export import blueprint_views, view_entities
+from collections.abc import Mapping
+
+from data.rerun_export import blueprint_views
 
 IMAGE_COLUMNS = ("Image:buffer", "EncodedImage:blob")
 DP = ("dx_mm", "dy_mm", "dz_mm", "dpsi_deg")
+
+
+def view_entities(view: Mapping, entities) -> set[str]:
+    """The entities of ``entities`` (paths, with or without the leading "/") a view's query
+    selects, by the rules of rerun's `ViewContents`: ``$origin`` substituted, ``+`` / ``-`` /
+    no prefix, a path or ``path/**`` (the subtree); the most specific matching rule wins (an
+    exact path over a subtree, a longer path over a shorter one; the last of equals)."""
+    origin = "/" + str(view.get("origin") or "").strip("/")
+    rules = []
+    for q in view.get("query") or []:
+        q = q.strip()
+        sign = q[0] if q[:1] in "+-" and q[:1] else "+"
+        expr = q[1:].strip() if q[:1] in "+-" else q
+        expr = expr.replace("$origin", origin)
+        rec = expr.endswith("/**") or expr == "**"
+        base = "/" + expr.removesuffix("**").strip("/")
+        rules.append((sign == "+", base.rstrip("/") or "/", rec))
+    out = set()
+    for e in entities:
+        e = "/" + str(e).strip("/")
+        best = None
+        for inc, base, rec in rules:
+            hit = e == base if not rec else (base == "/" or e == base or e.startswith(base + "/"))
+            if hit:
+                spec = (len(base), not rec)
+                if best is None or spec >= best[0]:
+                    best = (spec, inc)
+        if best is not None and best[1]:
+            out.add(e)
+    return out
 
 
 def recording_entities(rrd) -> tuple[set[str], set[str], set[str]]:

@@ -9,9 +9,9 @@ from __future__ import annotations
 import socket
 
 import numpy as np
-from rrd_blueprint import assert_rollout_blueprint, recording_entities
+from rrd_blueprint import assert_rollout_blueprint, recording_entities, view_entities
 
-from data.rerun_export import blueprint_views, record_trials, view_entities
+from data.rerun_export import blueprint_views, record_trials
 from tools.rerun_screenshot import WebViewer, pb, trial_ticks, unpb
 
 

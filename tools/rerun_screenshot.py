@@ -192,27 +192,18 @@ def pb(num: int, value) -> bytes:
 
 def unpb(buf: bytes) -> dict[int, list]:
     """Field number -> values (ints for varints, bytes for length-delimited ones)."""
+    from data.episode.format import read_varint
+
     out: dict[int, list] = {}
     i = 0
-
-    def varint():
-        nonlocal i
-        v = sh = 0
-        while True:
-            b = buf[i]
-            i += 1
-            v |= (b & 0x7F) << sh
-            sh += 7
-            if not b & 0x80:
-                return v
     while i < len(buf):
-        key = varint()
+        key, i = read_varint(buf, i)
         num, wt = key >> 3, key & 7
         if wt == 0:
-            v = varint()
+            v, i = read_varint(buf, i)
             v = v - (1 << 64) if v >= 1 << 63 else v
         elif wt == 2:
-            n = varint()
+            n, i = read_varint(buf, i)
             v, i = bytes(buf[i:i + n]), i + n
         elif wt in (1, 5):
             n = 8 if wt == 1 else 4

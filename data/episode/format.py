@@ -130,7 +130,7 @@ def pose_from_msg(data: bytes) -> np.ndarray:
                      float(wrap_angle(psi, 1))])
 
 
-def _read_varint(buf, pos: int) -> tuple[int, int]:
+def read_varint(buf, pos: int) -> tuple[int, int]:
     """A protobuf base-128 varint at buf[pos] -> (value, position after it)."""
     value = shift = 0
     while True:
@@ -149,7 +149,7 @@ def _pb_len_field(buf, pos: int, end: int, fieldno: int) -> tuple[int, int]:
     JPEG bytes inside a foxglove.CompressedImage without parsing or copying it.
     """
     while pos < end:
-        tag, pos = _read_varint(buf, pos)
+        tag, pos = read_varint(buf, pos)
         wt = tag & 7
         if wt == 0:
             while buf[pos] & 0x80:
@@ -160,7 +160,7 @@ def _pb_len_field(buf, pos: int, end: int, fieldno: int) -> tuple[int, int]:
         elif wt == 5:
             pos += 4
         elif wt == 2:
-            ln, pos = _read_varint(buf, pos)
+            ln, pos = read_varint(buf, pos)
             if tag >> 3 == fieldno:
                 return pos, ln
             pos += ln
