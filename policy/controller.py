@@ -43,6 +43,7 @@ Resolved ambiguities (the paper leaves these open):
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -93,6 +94,41 @@ class C2FParams:
     stall_m: float = 0.001
     max_steps: int = 60
     max_time_s: float = 60.0
+
+
+def c2f_overrides(items) -> dict:
+    """Parse ``KEY=VALUE`` strings (a CLI's ``--c2f noise_m=0.001``) into a dict of
+    C2FParams overrides, typed by the field's default: SI units as the fields are named,
+    booleans as true/false, ``none`` for an optional field. ValueError names a key that
+    is not a field, a value that does not parse, or a number that is negative or not finite."""
+    fields = {f.name: f for f in dataclasses.fields(C2FParams)}
+    out: dict = {}
+    for item in items:
+        key, sep, raw = str(item).partition("=")
+        key, raw = key.strip(), raw.strip()
+        if not sep or key not in fields:
+            raise ValueError(f"--c2f {item!r}: expected KEY=VALUE with KEY one of {', '.join(fields)}")
+        default = fields[key].default
+        if raw.lower() == "none" and default is None:
+            out[key] = None
+            continue
+        try:
+            if isinstance(default, bool):
+                if raw.lower() not in ("true", "false", "1", "0"):
+                    raise ValueError
+                val = raw.lower() in ("true", "1")
+            elif isinstance(default, int):
+                val = int(raw)
+            else:
+                val = float(raw)
+        except ValueError:
+            kind = ("true or false" if isinstance(default, bool) else "an integer" if isinstance(default, int)
+                    else "a number" + (" or none" if default is None else ""))
+            raise ValueError(f"--c2f {key}: {raw!r} is not {kind}") from None
+        if not isinstance(val, bool) and not (math.isfinite(val) and val >= 0):
+            raise ValueError(f"--c2f {key}: need a finite number >= 0, got {raw!r}")
+        out[key] = val
+    return out
 
 
 def c2f_step(p, delta_p, params: C2FParams, rng: np.random.Generator, *,

@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import threading
 import zlib
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field, fields, replace
 from typing import Callable, Iterable
 
 import numpy as np
@@ -62,6 +62,9 @@ class EvalConfig:
         lo, hi = self.offset_cm
         if not 0 <= lo <= hi:
             raise ValueError(f"offset_cm: need 0 <= lo <= hi, got {self.offset_cm}")
+        unknown = set(self.c2f) - {f.name for f in fields(C2FParams)}
+        if unknown:
+            raise ValueError(f"c2f: not controller parameters: {sorted(unknown)}")
 
 
 def _name_key(name: str) -> int:

@@ -93,7 +93,8 @@ def test_mean_delta_wraps_yaw_on_symmetry_circle():
 def test_eval_cli_json_shape(tiny_ckpt, tmp_path):
     out = tmp_path / "e.json"
     p = subprocess.run([sys.executable, "-m", "studio.cli", "eval", "--checkpoint", str(tiny_ckpt), "--objects",
-                        f"rectangle,{ROOT / 'tests/data/hex-12.toml'}", "--trials", "1", "--seed", "2", "--json", str(out)],
+                        f"rectangle,{ROOT / 'tests/data/hex-12.toml'}", "--trials", "1", "--seed", "2", "--json", str(out),
+                        "--c2f", "noise_m=0.002"],
                        capture_output=True, text=True, env=ENV, timeout=600)
     assert p.returncode == 0, p.stderr
     d = json.loads(out.read_text())
@@ -101,6 +102,7 @@ def test_eval_cli_json_shape(tiny_ckpt, tmp_path):
     for r in d["objects"]:
         assert {"object", "split", "trials", "successes", "within_1cm", "within_5mm", "mean_steps"} <= set(r)
     assert d["config"]["controller"] == "c2f" and len(d["trials"]) == 2
+    assert d["config"]["c2f"] == {"noise_m": 0.002}
     assert {"phases", "delta_p_pred", "delta_p_true"} <= set(d["trials"][0])
     assert "| rectangle |" in p.stdout
 
@@ -112,6 +114,25 @@ def test_eval_oracle_needs_no_checkpoint(tmp_path):
                        capture_output=True, text=True, env=ENV, timeout=600)
     assert p.returncode == 0, p.stderr
     assert json.loads(out.read_text())["objects"][0]["trials"] == 2
+
+
+def test_c2f_overrides_are_typed_by_the_params_and_refuse_bad_input():
+    from policy.controller import c2f_overrides
+
+    assert c2f_overrides(["noise_m=0.001", "max_steps=30", "noise_shared_xy=true",
+                          "max_push_below_goal_m=none"]) == {
+        "noise_m": 0.001, "max_steps": 30, "noise_shared_xy": True, "max_push_below_goal_m": None}
+    for bad, says in [("noise=1", "KEY one of"), ("noise_m", "KEY=VALUE"), ("noise_m=abc", "not a number"),
+                      ("noise_m=nan", "finite"), ("dz_m=-0.001", ">= 0"), ("max_steps=2.5", "not an integer"),
+                      ("stall_to_contact=maybe", "not true or false")]:
+        with pytest.raises(ValueError, match=says):
+            c2f_overrides([bad])
+
+
+def test_eval_cli_refuses_an_unknown_c2f_key_before_loading_anything():
+    p = subprocess.run([sys.executable, "-m", "studio.cli", "eval", "--objects", "round-1", "--trials", "1",
+                        "--c2f", "wiggle=1"], capture_output=True, text=True, env=ENV, timeout=120)
+    assert p.returncode == 2 and "--c2f 'wiggle=1'" in p.stderr and "noise_m" in p.stderr
 
 
 def test_eval_bad_checkpoint_names_it():

@@ -173,6 +173,7 @@ def cmd_eval(a) -> int:
         evaluate_workers,
         markdown_table,
     )
+    from policy.controller import c2f_overrides
     from policy.rollout import PolicyPredictor
 
     if a.rrd and uses_ray(a.workers, a.ray_address):
@@ -186,7 +187,8 @@ def cmd_eval(a) -> int:
     dist = tuple(int(x) for x in parse_range(a.distractors, "--distractors")) if a.distractors else None
     try:
         cfg = EvalConfig(trials=a.trials, controller=a.controller, seed=a.seed, scenes=a.scenes, perturb=a.perturb,
-                         offset_cm=offset, clearance_mm=a.clearance_mm, distractors=dist)
+                         offset_cm=offset, clearance_mm=a.clearance_mm, distractors=dist,
+                         c2f=c2f_overrides(a.c2f))
     except ValueError as e:
         die(str(e))
     device = cli_device(a.device)
@@ -231,7 +233,7 @@ def cmd_eval(a) -> int:
         "checkpoint": str(ckpt) if ckpt else None, "controller": a.controller, "trials": a.trials,
         "seed": a.seed, "scenes": a.scenes, "perturb": a.perturb, "offset_cm": list(offset),
         "clearance_mm": a.clearance_mm, "distractors": list(dist) if dist else None, "ddim_steps": a.ddim_steps,
-        "n_samples": a.samples, "workers": a.workers, "ray_address": a.ray_address, "device": device,
+        "n_samples": a.samples, "c2f": cfg.c2f, "workers": a.workers, "ray_address": a.ray_address, "device": device,
         "command": command_line(), "wall_s": round(time.time() - t0, 1)},
         "trials": trials}
     print(markdown_table(rows))
@@ -379,6 +381,9 @@ def register(sub, groups) -> None:
     s.add_argument("--samples", type=int, default=None, help="diffusion samples per tick")
     config_arg(s, EvalConfig, "clearance_mm", type=float)
     s.add_argument("--distractors", default=None, help="LO-HI distractor count")
+    s.add_argument("--c2f", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a coarse-to-fine controller parameter (policy.controller.C2FParams, SI "
+                        "units), e.g. --c2f noise_m=0.001; repeatable")
     s.add_argument("--device", default="cpu", choices=devices, help="torch device of the policy (default: cpu)")
     worker_flags(s)
     s.add_argument("--json", default=None)
