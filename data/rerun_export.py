@@ -32,6 +32,11 @@ Per episode, under ``episodes/<object>_<id8>/`` (world frame z up, metres):
     delta_p/{dx_mm,dy_mm,dz_mm,dpsi_deg}, contact   Scalars time series
     meta               static TextDocument (episode metadata JSON)
 Timelines: ``sim_time`` (simulated seconds, as stored) and ``sample`` (index in episode).
+A dataset file carries its own blueprint (`dataset_blueprint`): an "all episodes" tab (every
+episode's ``world/`` in one 3D view), then per episode, for the first ``DATASET_TABS`` of
+them, its 3D world, both wrist views, Δx Δy Δz Δψ and contact over time, and its metadata
+(more tabs than that make rerun's layout slow to open; every episode stays in the overview
+and in the blueprint panel's streams either way).
 
 Uses rerun-sdk `RecordingStream.save` + columnar `send_columns`; no viewer, no network.
 """
@@ -84,12 +89,15 @@ def export_rerun(dir, out_rrd, *, filter: dict | None = None, max_episodes: int 
     rec = rr.RecordingStream("easyinsert_studio_dataset", recording_id=uuid.uuid4(), default_enabled=True)
     tmp = out.with_name(out.name + ".tmp")
     rec.save(tmp)
+    logged: list[dict] = []
     try:
         rec.log("episodes", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
         for row, r in readers:
             with r:
                 n = len(r)
                 base = f"episodes/{row.object}_{row.episode_id[:8]}"
+                logged.append({"base": base, "cameras": list(r.meta.camera_names) if images and n else [],
+                               "label": row.outcome})
                 rec.log(f"{base}/meta", rr.TextDocument(json.dumps(r.meta.to_dict() | {
                     "object_toml": "(omitted)", "p_goal_effective": row.p_goal.tolist()}, indent=1),
                     media_type="text/plain"), static=True)
@@ -123,11 +131,51 @@ def export_rerun(dir, out_rrd, *, filter: dict | None = None, max_episodes: int 
                         blobs = [r.jpeg(int(i), cam) for i in sel]
                         rec.send_columns(f"{base}/{name}", indexes=idx,
                                          columns=rr.EncodedImage.columns(blob=blobs, media_type=["image/jpeg"] * len(blobs)))
+        if logged:
+            rec.send_blueprint(dataset_blueprint(logged), make_active=True, make_default=True)
         rec.flush()
-    finally:
+    except BaseException:
         rec.disconnect()
+        tmp.unlink(missing_ok=True)     # nothing half-written at out_rrd or beside it
+        raise
+    rec.disconnect()
     tmp.replace(out)
     return out
+
+
+DATASET_TABS = 24       # per-episode tabs in a dataset blueprint (the overview holds them all)
+
+
+def _episode_views(base: str, cameras: Sequence[str], label=None) -> rrb.Container:
+    """One episode's layout: 3D world and the wrist views | Δx Δy Δz Δψ, contact | metadata."""
+    dp = [rrb.TimeSeriesView(origin=base, name=_DP_TITLES[c], contents=[f"{base}/delta_p/{c}"],
+                             plot_legend=rrb.PlotLegend(visible=False)) for c in _DP_NAMES]
+    step = rr.components.InterpolationMode.StepAfter
+    contact = rrb.TimeSeriesView(origin=base, name="contact", contents=[f"{base}/contact"],
+                                 plot_legend=rrb.PlotLegend(visible=False),
+                                 overrides={f"{base}/contact": rr.SeriesLines.from_fields(interpolation_mode=step)})
+    left = [rrb.Spatial3DView(origin=f"{base}/world", contents="$origin/**", name="world: TCP path, goal")]
+    if cameras:
+        left.append(rrb.Horizontal(*(rrb.Spatial2DView(origin=f"{base}/{cam}", contents="$origin", name=cam)
+                                     for cam in cameras)))
+    name = base.rsplit("/", 1)[-1] + (f" ({label})" if label else "")
+    return rrb.Horizontal(rrb.Vertical(*left, row_shares=[3, 2][:len(left)]), rrb.Vertical(*dp, contact),
+                          rrb.TextDocumentView(origin=f"{base}/meta", contents="$origin", name="meta"),
+                          column_shares=[5, 5, 2], name=name)
+
+
+def dataset_blueprint(episodes: Sequence[Mapping]) -> rrb.Blueprint:
+    """The layout a dataset recording opens with: an "all N episodes" tab (every episode's
+    ``world/`` in one 3D view), then one tab per episode for the first `DATASET_TABS`.
+
+    episodes: per episode a mapping with ``base`` (its entity path), ``cameras`` (the wrist
+    image entities logged under it; empty without images) and an optional ``label`` (the success / failure outcome)."""
+    overview = rrb.Spatial3DView(origin="/episodes", contents=[f"{e['base']}/world/**" for e in episodes],
+                                 name=f"all {len(episodes)} episodes: world")
+    tabs = [_episode_views(e["base"], e.get("cameras") or [], e.get("label")) for e in episodes[:DATASET_TABS]]
+    root = rrb.Tabs(overview, *tabs, active_tab=1 if tabs else 0, name="episodes")
+    return rrb.Blueprint(root, rrb.BlueprintPanel(state="collapsed"), rrb.SelectionPanel(state="collapsed"),
+                         rrb.TimePanel(timeline="sim_time"), auto_layout=False, auto_views=False)
 
 
 # ---------------------------------------------------------------------------- rollouts

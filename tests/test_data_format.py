@@ -750,6 +750,46 @@ def test_rerun_export(tmp_path):
     for needle in ("wrist_a rows=6", "wrist_b rows=6", "world/tcp rows=6", "delta_p/dx_mm rows=6",
                    "Transform3D:translation", "EncodedImage:blob", "sim_time"):
         assert needle in summary, needle
+    # its blueprint, read back with rerun's own reader: an overview of every episode's world,
+    # then per episode its world (no image in a 3D view: they have no Pinhole), both wrist
+    # views, the four Δp series, contact and the metadata
+    from rrd_blueprint import recording_entities, view_entities
+
+    from data.rerun_export import blueprint_views
+
+    views = blueprint_views(out)
+    paths, images, _ = recording_entities(out)
+    bases = sorted({"/".join(p.strip("/").split("/")[:2]) for p in paths if p.startswith("/episodes/")})
+    assert len(bases) == 3, bases
+    sel = [(v, view_entities(v, paths)) for v in views]
+    overview = [e for v, e in sel if v["class"] == "3D" and v["origin"].strip("/") == "episodes"]
+    assert len(overview) == 1 and {f"/{b}/world/tcp" for b in bases} <= overview[0]
+    for v, ents in sel:
+        assert not (v["class"] == "3D" and ents & images), v
+    for b in bases:
+        b = "/" + b
+        assert [e for v, e in sel if v["class"] == "3D" and "/" + v["origin"].strip("/") == f"{b}/world"
+                and {f"{b}/world/tcp", f"{b}/world/goal", f"{b}/world/trajectory"} <= e]
+        for leaf, cls in [("wrist_a", "2D"), ("wrist_b", "2D"), ("meta", "TextDocument"), ("contact", "TimeSeries")] \
+                + [(f"delta_p/{c}", "TimeSeries") for c in ("dx_mm", "dy_mm", "dz_mm", "dpsi_deg")]:
+            assert [1 for v, e in sel if v["class"] == cls and e == {f"{b}/{leaf}"}], (b, leaf)
+
+
+def test_rerun_export_refuses_bad_every_and_leaves_nothing_on_error(tmp_path, monkeypatch):
+    import data.rerun_export as rx
+
+    data = tmp_path / "data"
+    data.mkdir()
+    _three_episodes(data)
+    with pytest.raises(ValueError, match="every"):
+        rx.export_rerun(data, tmp_path / "x.rrd", every=0)
+
+    def boom(*a, **k):
+        raise RuntimeError("disk gone")
+    monkeypatch.setattr(rx, "dataset_blueprint", boom)
+    with pytest.raises(RuntimeError, match="disk gone"):
+        rx.export_rerun(data, tmp_path / "y.rrd")
+    assert not (tmp_path / "y.rrd").exists() and not (tmp_path / "y.rrd.tmp").exists()
 
 
 def test_rerun_log_trial_of_a_real_rollout(tmp_path):
