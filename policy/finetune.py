@@ -258,6 +258,9 @@ def finetune(spec: ObjectSpec, init_ckpt: str | Path, out_ckpt: str | Path, work
               "before": before, "after": after, "after_random_socket": after_random,
               "stage_wall_s": times, "config": cfg.to_dict(),
               "init_ckpt": str(init_ckpt), "init_sha256": read_meta(init_ckpt)["weights_sha256"],
+              # the sidecar's policy config too: the same weights with another sampler setting
+              # (e.g. n_samples) evaluate differently, so a finished result is not theirs
+              "init_config": read_meta(init_ckpt)["config"],
               "out_ckpt": str(out_ckpt), "workcell": wc.cfg.to_dict(), "code_version": code_version(),
               "source_sha256": source_digest(),
               "train": {**{k: v for k, v in summary.items() if k != "val_history"},

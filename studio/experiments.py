@@ -217,10 +217,11 @@ def run_experiment(name: str, *, trials: int | None = None, checkpoint: str | No
     return out
 
 
-def _finished_finetune(work: Path, init_sha: str, cfg) -> dict | None:
-    """The object's earlier fine-tuning result when it used the same init weights, config
-    and simulator/data/policy sources (`source_digest`: physics, registration and training
-    code; a restarted table skips it), else None."""
+def _finished_finetune(work: Path, init_sha: str, cfg, init_config: dict | None = None) -> dict | None:
+    """The object's earlier fine-tuning result when it used the same init weights, the same
+    init policy config (the sidecar: sampler settings such as n_samples change the
+    evaluations), fine-tuning config and simulator/data/policy sources (`source_digest`:
+    physics, registration and training code; a restarted table skips it), else None."""
     from policy.checkpoint import source_digest
 
     try:
@@ -228,7 +229,8 @@ def _finished_finetune(work: Path, init_sha: str, cfg) -> dict | None:
     except (OSError, ValueError):
         return None
     same = (res.get("init_sha256") == init_sha and res.get("config") == json.loads(json.dumps(cfg.to_dict()))
-            and res.get("source_sha256") == source_digest())
+            and res.get("source_sha256") == source_digest()
+            and res.get("init_config") == json.loads(json.dumps(init_config)))
     return res if same and res.get("after") else None
 
 
@@ -284,7 +286,8 @@ def run_finetune_table(*, checkpoint: str | None, steps: int, trials: int | None
 
     yaw_weight = FinetuneConfig.yaw_weight if yaw_weight is None else yaw_weight
     init = checkpoint or str(DEFAULT_CHECKPOINT)
-    init_sha = read_meta(init)["weights_sha256"]
+    init_meta = read_meta(init)
+    init_sha = init_meta["weights_sha256"]
     rows, details = [], []
     t0 = time.time()
     for name in names:
@@ -292,7 +295,7 @@ def run_finetune_table(*, checkpoint: str | None, steps: int, trials: int | None
         work = ROOT / "runs" / "finetune" / name
         cfg = FinetuneConfig(steps=steps, eval_trials=trials or 10, threads=0, eval_random_socket=True,
                              yaw_weight=yaw_weight)
-        res = _finished_finetune(work, init_sha, cfg)
+        res = _finished_finetune(work, init_sha, cfg, init_meta["config"])
         if res is not None:
             log(f"finetune: {name}: reusing {work / 'finetune.json'} (same init checkpoint and config)")
         else:

@@ -182,11 +182,18 @@ def test_finetune_table_reuses_only_a_matching_finished_object(tmp_path):
     from studio.experiments import _finished_finetune
 
     cfg = FinetuneConfig(steps=400, eval_trials=10, eval_random_socket=True)
-    res = {"init_sha256": "abc", "config": cfg.to_dict(), "after": {"successes": 3, "trials": 10},
-           "source_sha256": source_digest()}
+    pcfg = {"head": "diffusion", "n_samples": 32}
+    res = {"init_sha256": "abc", "init_config": pcfg, "config": cfg.to_dict(),
+           "after": {"successes": 3, "trials": 10}, "source_sha256": source_digest()}
     (tmp_path / "finetune.json").write_text(json.dumps(res))
-    assert _finished_finetune(tmp_path, "abc", cfg)["after"]["successes"] == 3
-    assert _finished_finetune(tmp_path, "other-weights", cfg) is None
+    assert _finished_finetune(tmp_path, "abc", cfg, pcfg)["after"]["successes"] == 3
+    assert _finished_finetune(tmp_path, "other-weights", cfg, pcfg) is None
+    # the same weights with another sidecar sampler setting (n_samples 8 -> 32) are not the same init
+    assert _finished_finetune(tmp_path, "abc", cfg, {**pcfg, "n_samples": 8}) is None
+    (tmp_path / "finetune.json").write_text(json.dumps({k: v for k, v in res.items() if k != "init_config"}))
+    assert _finished_finetune(tmp_path, "abc", cfg, pcfg) is None
+    pcfg = None         # the remaining cases: results and calls without a policy config
+    res.pop("init_config")
     (tmp_path / "finetune.json").write_text(json.dumps({**res, "source_sha256": "older-physics"}))
     assert _finished_finetune(tmp_path, "abc", cfg) is None
     (tmp_path / "finetune.json").write_text(json.dumps({k: v for k, v in res.items() if k != "source_sha256"}))
