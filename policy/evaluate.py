@@ -144,13 +144,14 @@ class PredictorSpec:
     n_samples: int | None = None
     ddim_steps: int | None = None
     device: str = "cpu"
+    aggregate: str | None = None
 
     def build(self) -> Predictor:
         from policy.checkpoint import load_checkpoint
         from policy.rollout import PolicyPredictor
 
         pol, _ = load_checkpoint(self.checkpoint, device=self.device)
-        return PolicyPredictor(pol, n_samples=self.n_samples, ddim_steps=self.ddim_steps)
+        return PolicyPredictor(pol, n_samples=self.n_samples, ddim_steps=self.ddim_steps, aggregate=self.aggregate)
 
 
 def _worker_setup(pspec: PredictorSpec | None, cfg: EvalConfig, predictor: Predictor | None = None) -> dict:

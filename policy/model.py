@@ -46,6 +46,10 @@ DELTA_DIM = 4
 N_VIEWS = 2
 
 
+#: How the K diffusion samples of one observation become the controller's Δp (PolicyConfig.aggregate).
+AGGREGATES = ("mean", "median", "trimmed")
+
+
 @dataclass
 class PolicyConfig:
     """Everything needed to rebuild a :class:`DeltaPolicy` (serialised with each checkpoint).
@@ -63,6 +67,10 @@ class PolicyConfig:
     Cameras the policy was trained on (set by training from its data; a workcell built to run
     the policy uses them, see :meth:`camera`): ``cam_fovy_deg`` (vertical fov, degrees) and
     ``cam_offsamples`` (MSAA samples). Checkpoints from before these fields had 90 and 0.
+    Inference: ``aggregate``, how a controller reduces the K samples to one Δp (one of
+    `AGGREGATES`: "mean", the per-component "median", or "trimmed", the mean of the half
+    nearest the median; yaw always on its symmetry circle; policy.rollout.aggregate_delta).
+    Checkpoints from before this field used the mean.
     """
 
     head: str = "diffusion"
@@ -83,6 +91,7 @@ class PolicyConfig:
     pool: str = "avg"
     cam_fovy_deg: float = 90.0
     cam_offsamples: int = 0
+    aggregate: str = "mean"
 
     def __post_init__(self):
         if isinstance(self.augment, dict):
@@ -91,6 +100,8 @@ class PolicyConfig:
             raise ValueError(f"PolicyConfig.head must be 'diffusion' or 'mse', got {self.head!r}")
         if self.pool not in ("avg", "spatial"):
             raise ValueError(f"PolicyConfig.pool must be 'avg' or 'spatial', got {self.pool!r}")
+        if self.aggregate not in AGGREGATES:
+            raise ValueError(f"PolicyConfig.aggregate must be one of {AGGREGATES}, got {self.aggregate!r}")
         if self.norm not in ("minmax", "std"):
             raise ValueError(f"PolicyConfig.norm must be 'minmax' or 'std', got {self.norm!r}")
         if not 32 <= self.image_size <= 512:

@@ -15,6 +15,7 @@ import numpy as np
 import torch
 
 from policy.controller import C2FParams, PHASE_COARSE, c2f_step, direct_step, oracle_delta
+from policy.model import AGGREGATES
 from sim.pose import ominus, wrap_angle
 from sim.regions import StartRegion
 from sim.workcell import Workcell
@@ -27,10 +28,14 @@ class PolicyPredictor:
     """Wrap a DeltaPolicy: (img_a, img_b) uint8 (H, W, 3) -> (K, 4) Δp samples."""
 
     def __init__(self, policy, n_samples: int | None = None, ddim_steps: int | None = None,
-                 seed: int = 0):
+                 seed: int = 0, aggregate: str | None = None):
         self.policy = policy.eval()
         self.n_samples = n_samples
         self.ddim_steps = ddim_steps
+        # how the rollout reduces the samples (default: the checkpoint's PolicyConfig.aggregate)
+        self.aggregate = aggregate or getattr(policy.cfg, "aggregate", "mean")
+        if self.aggregate not in AGGREGATES:
+            raise ValueError(f"aggregate must be one of {AGGREGATES}, got {self.aggregate!r}")
         self.gen = torch.Generator(device=policy.device).manual_seed(seed)
 
     def reseed(self, seed: int) -> None:
@@ -60,6 +65,33 @@ def mean_delta(samples: np.ndarray, symmetry: int) -> np.ndarray:
     else:
         m[3] = 0.0
     return m
+
+
+def aggregate_delta(samples: np.ndarray, symmetry: int, how: str = "mean") -> np.ndarray:
+    """(K, 4) Δp samples (m, m, m, rad) -> (4,) the Δp the controller acts on.
+
+    how (policy.model.AGGREGATES): "mean" (`mean_delta`); "median", per component, the yaw's
+    on its symmetry circle (relative to the circular mean, so samples either side of ±π/n
+    count as neighbours); "trimmed", the mean of the ceil(K/2) samples nearest that median,
+    distance in units of each component's median absolute deviation (so metres and radians
+    weigh alike) — both robust to a minority of samples in another mode, where the mean
+    lands between the modes. With fewer than 3 samples every method is the mean."""
+    s = np.asarray(samples, dtype=np.float64).reshape(-1, 4)
+    if how not in AGGREGATES:
+        raise ValueError(f"aggregate must be one of {AGGREGATES}, got {how!r}")
+    m = mean_delta(s, symmetry)
+    if how == "mean" or len(s) < 3:
+        return m
+    rel = wrap_angle(s[:, 3] - m[3], symmetry)      # zeros for a round plug (symmetry 0)
+    x = np.column_stack([s[:, :3], rel])
+    med = np.median(x, axis=0)
+    if how == "trimmed":
+        mad = np.median(np.abs(x - med), axis=0) + 1e-9
+        keep = np.argsort((((x - med) / mad) ** 2).sum(axis=1), kind="stable")[:(len(s) + 1) // 2]
+        med = x[keep].mean(axis=0)
+    out = med.copy()
+    out[3] = float(wrap_angle(m[3] + med[3], symmetry)) if symmetry >= 1 else 0.0
+    return out
 
 
 @dataclass
@@ -162,7 +194,8 @@ class InsertionRollout:
         else:
             a, b = wc.render()
             samples = np.asarray(self.predictor(a, b), dtype=np.float64).reshape(-1, 4)
-        d = mean_delta(samples, wc.symmetry)
+        d = aggregate_delta(samples, wc.symmetry, getattr(self.predictor, "aggregate", "mean")
+                            if cfg.controller != "oracle" else "mean")
         if cfg.controller == "c2f":
             last = self.ticks[-1] if self.ticks else None
             stalled = bool(last is not None and last.phase in (2, 3)

@@ -9,7 +9,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from policy.rollout import InsertionRollout, RolloutConfig, mean_delta
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from policy.model import AGGREGATES
+from policy.rollout import InsertionRollout, RolloutConfig, aggregate_delta, mean_delta
+from sim.pose import wrap_angle
 from sim.objects import resolve_object
 from sim.workcell import Workcell
 
@@ -90,11 +95,49 @@ def test_mean_delta_wraps_yaw_on_symmetry_circle():
     assert mean_delta(s, 0)[3] == 0.0
 
 
+@settings(max_examples=60, deadline=None)
+@given(st.integers(0, 8), st.integers(3, 40), st.integers(0, 2 ** 31 - 1), st.floats(-np.pi, np.pi))
+def test_aggregates_agree_on_tight_samples_and_resist_an_outlier_mode(symmetry, k, seed, yaw0):
+    """Samples tightly around one Δp: every aggregate is that Δp (yaw on its symmetry circle,
+    also across the ±π/n seam). A third of the samples in a second mode 8 mm away: the median
+    and the trimmed mean stay within 1 mm of the main mode, where the mean moves ~2.7 mm."""
+    rng = np.random.default_rng(seed)
+    n = max(symmetry, 1)
+    true = np.array([0.004, -0.002, -0.010, float(wrap_angle(yaw0, n)) if symmetry else 0.0])
+    s = true + rng.normal(0, [1e-5, 1e-5, 1e-5, 1e-4], size=(k, 4))
+    for how in AGGREGATES:
+        got = aggregate_delta(s, symmetry, how)
+        assert np.allclose(got[:3], true[:3], atol=5e-5), (how, got)
+        assert abs(float(wrap_angle(got[3] - true[3], n))) < 1e-3, (how, got, true)
+        if symmetry == 0:
+            assert got[3] == 0.0
+    if k >= 6:
+        s2 = s.copy()
+        s2[: k // 3, 0] += 0.008
+        assert abs(aggregate_delta(s2, symmetry, "mean")[0] - true[0]) > 0.0015
+        for how in ("median", "trimmed"):
+            assert abs(aggregate_delta(s2, symmetry, how)[0] - true[0]) < 0.001, how
+
+
+def test_aggregate_is_a_checkpoint_setting_with_the_mean_for_old_ones():
+    from policy.model import PolicyConfig
+
+    assert PolicyConfig().aggregate == "mean"
+    assert PolicyConfig.from_dict({**PolicyConfig().to_dict(), "aggregate": "median"}).aggregate == "median"
+    old = PolicyConfig().to_dict()
+    old.pop("aggregate")            # a sidecar written before the field existed
+    assert PolicyConfig.from_dict(old).aggregate == "mean"
+    with pytest.raises(ValueError, match="aggregate"):
+        PolicyConfig(aggregate="mode")
+    with pytest.raises(ValueError, match="aggregate"):
+        aggregate_delta(np.zeros((4, 4)), 1, "mode")
+
+
 def test_eval_cli_json_shape(tiny_ckpt, tmp_path):
     out = tmp_path / "e.json"
     p = subprocess.run([sys.executable, "-m", "studio.cli", "eval", "--checkpoint", str(tiny_ckpt), "--objects",
                         f"rectangle,{ROOT / 'tests/data/hex-12.toml'}", "--trials", "1", "--seed", "2", "--json", str(out),
-                        "--c2f", "noise_m=0.002"],
+                        "--c2f", "noise_m=0.002", "--aggregate", "median"],
                        capture_output=True, text=True, env=ENV, timeout=600)
     assert p.returncode == 0, p.stderr
     d = json.loads(out.read_text())
@@ -102,7 +145,7 @@ def test_eval_cli_json_shape(tiny_ckpt, tmp_path):
     for r in d["objects"]:
         assert {"object", "split", "trials", "successes", "within_1cm", "within_5mm", "mean_steps"} <= set(r)
     assert d["config"]["controller"] == "c2f" and len(d["trials"]) == 2
-    assert d["config"]["c2f"] == {"noise_m": 0.002}
+    assert d["config"]["c2f"] == {"noise_m": 0.002} and d["config"]["aggregate"] == "median"
     assert {"phases", "delta_p_pred", "delta_p_true"} <= set(d["trials"][0])
     assert "| rectangle |" in p.stdout
 

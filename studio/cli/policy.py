@@ -195,7 +195,8 @@ def cmd_eval(a) -> int:
     predictor, ckpt = None, None
     if a.controller != "oracle":
         pol, _meta, ckpt = load_policy(a.checkpoint, device)
-        predictor = PolicyPredictor(pol, n_samples=a.samples, ddim_steps=a.ddim_steps, seed=a.seed)
+        predictor = PolicyPredictor(pol, n_samples=a.samples, ddim_steps=a.ddim_steps, seed=a.seed,
+                                    aggregate=a.aggregate)
     t0 = time.time()
     bar, cb = progress_bar(len(specs) * cfg.trials, "eval")
     n_done = [0]
@@ -208,7 +209,7 @@ def cmd_eval(a) -> int:
 
     try:
         if uses_ray(a.workers, a.ray_address):
-            pspec = PredictorSpec(str(ckpt), a.samples, a.ddim_steps, device) if ckpt else None
+            pspec = PredictorSpec(str(ckpt), a.samples, a.ddim_steps, device, a.aggregate) if ckpt else None
             rows, trials = evaluate_workers(specs, pspec, cfg, workers=a.workers, address=a.ray_address,
                                             on_trial=on_trial, predictor=predictor)
         elif a.rrd:
@@ -233,7 +234,7 @@ def cmd_eval(a) -> int:
         "checkpoint": str(ckpt) if ckpt else None, "controller": a.controller, "trials": a.trials,
         "seed": a.seed, "scenes": a.scenes, "perturb": a.perturb, "offset_cm": list(offset),
         "clearance_mm": a.clearance_mm, "distractors": list(dist) if dist else None, "ddim_steps": a.ddim_steps,
-        "n_samples": a.samples, "c2f": cfg.c2f, "workers": a.workers, "ray_address": a.ray_address, "device": device,
+        "n_samples": a.samples, "aggregate": predictor.aggregate if predictor is not None else None, "c2f": cfg.c2f, "workers": a.workers, "ray_address": a.ray_address, "device": device,
         "command": command_line(), "wall_s": round(time.time() - t0, 1)},
         "trials": trials}
     print(markdown_table(rows))
@@ -287,7 +288,7 @@ def register(sub, groups) -> None:
     from policy.checkpoint import DEFAULT_CHECKPOINT
     from policy.evaluate import SCENE_MODES, EvalConfig
     from policy.finetune import FinetuneConfig
-    from policy.model import PolicyConfig
+    from policy.model import AGGREGATES, PolicyConfig
     from policy.rollout import CONTROLLERS
     from policy.train import TrainConfig
 
@@ -379,6 +380,8 @@ def register(sub, groups) -> None:
     config_arg(s, EvalConfig, "seed")
     s.add_argument("--ddim-steps", type=int, default=None)
     s.add_argument("--samples", type=int, default=None, help="diffusion samples per tick")
+    s.add_argument("--aggregate", default=None, choices=list(AGGREGATES),
+                   help="how the samples become one Δp (default: the checkpoint's)")
     config_arg(s, EvalConfig, "clearance_mm", type=float)
     s.add_argument("--distractors", default=None, help="LO-HI distractor count")
     s.add_argument("--c2f", action="append", default=[], metavar="KEY=VALUE",
