@@ -9,7 +9,9 @@ from __future__ import annotations
 import json
 import math
 import struct
+import sys
 import threading
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -609,3 +611,41 @@ def test_oracle_delta_noise_and_symmetry():
     d4 = np.array([oracle_delta(p, goal, 4, rng) for _ in range(500)])
     assert np.all(np.abs(d4[:, 3]) <= math.pi / 4 + 1e-12)
     assert np.all(np.array([oracle_delta(p, goal, 0, rng) for _ in range(10)])[:, 3] == 0)
+
+
+def test_soup_averages_weights_and_refuses_other_normalisation(tiny_ckpt, tmp_path):
+    """tools/soup.py: the average of a checkpoint and a perturbed copy is their midpoint,
+    tensor by tensor, and loads like any checkpoint; another Δp normalisation, other
+    architectures or weights that do not sum to 1 are refused with the reason."""
+    import torch
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tools"))
+    from soup import soup
+
+    from policy.checkpoint import load_checkpoint, save_checkpoint
+    from policy.model import DeltaPolicy, PolicyConfig
+
+    a, meta = load_checkpoint(tiny_ckpt)
+    b, _ = load_checkpoint(tiny_ckpt)
+    with torch.no_grad():
+        for p in b.parameters():
+            p.add_(1.0)
+    pb = save_checkpoint(tmp_path / "b.safetensors", b)
+    out = soup([str(tiny_ckpt), str(pb)], [0.5, 0.5], str(tmp_path / "s.safetensors"))
+    s, smeta = load_checkpoint(out)
+    for (k, va), vs in zip(a.state_dict().items(), s.state_dict().values()):
+        if va.is_floating_point() and k in dict(a.named_parameters()):
+            assert torch.allclose(vs, va + 0.5, atol=1e-5), k
+    assert smeta["norm_stats"] == meta["norm_stats"] and len(smeta["data_recipe"]["soup_of"]) == 2
+    b.norm_stats = {**b.norm_stats, "max": [x * 2 for x in b.norm_stats["max"]]}
+    pc = save_checkpoint(tmp_path / "c.safetensors", b)
+    with pytest.raises(SystemExit, match="normalises"):
+        soup([str(tiny_ckpt), str(pc)], [0.5, 0.5], str(tmp_path / "x.safetensors"))
+    other = DeltaPolicy(PolicyConfig(width=8, image_size=96, n_samples=2, hidden=16, cond_dim=32))
+    other.norm_stats = meta["norm_stats"]
+    pd = save_checkpoint(tmp_path / "d.safetensors", other)
+    with pytest.raises(SystemExit, match="architecture"):
+        soup([str(tiny_ckpt), str(pd)], [0.5, 0.5], str(tmp_path / "y.safetensors"))
+    with pytest.raises(SystemExit, match="sum to 1"):
+        soup([str(tiny_ckpt), str(pb)], [0.7, 0.7], str(tmp_path / "z.safetensors"))
+    assert not any((tmp_path / n).exists() for n in ("x.safetensors", "y.safetensors", "z.safetensors"))
