@@ -2,7 +2,7 @@
 in the real page (headless Chromium, software WebGL) against a real `studio serve`
 subprocess, in the same run (issue 16, item 5).
 
-    .venv/bin/python bench/bench_teleop.py [--object rectangle] [--seed auto] [--zoom-distance 0.3]
+    .venv/bin/python bench/bench_teleop.py [--object rectangle] [--seed auto] [--zoom-distance 0.2]
         [--tol-mm 0.2] [--max-corrections 2] [--out results/bench/teleop.json]
 
 Set-up through the API: a scene whose socket yaw is within 3° of a multiple of 90° (`--seed
@@ -16,8 +16,11 @@ wiggle, PATTERN (a 1 mm square in x / y around the hole, then 1 mm down and up),
 - `gizmo`: a drag of the arrow the move runs along, pressed 45 mm out along it and dragged
   by the pixels that 1 mm makes at that point through the page's own camera (decoded from the
   camera messages the page sends to its server, `tools.page_gizmo.CameraWatch`), in the
-  page's default view, then again after zooming in with the mouse wheel until the camera
-  is `--zoom-distance` m from its target (`gizmo_zoomed`). When the commanded step is more
+  page's default view, then again close up (`gizmo_zoomed`: the Teleop panel's *View the
+  gripper up close*, which puts the camera's orbit target on the TCP, then the mouse wheel
+  until the camera is `--zoom-distance` m from it). A press whose pixel is not on the
+  visible 3-D view (off it, or under a floating panel: `document.elementFromPoint`) is not
+  made (`skipped`). When the commanded step is more
   than `--tol-mm` off, a person would drag again: up to `--max-corrections` correcting
   drags of the remaining error; a press the page did not take (it hit-tests the gizmo's
   last drawn pose) is pressed again, and counted.
@@ -56,13 +59,17 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from tools.page_gizmo import CameraWatch, drag, project, wait_frames  # noqa: E402
+from web_panels.teleop import CLOSE_UP_M  # noqa: E402
 from tools.studio_server import StudioServer, dismiss_webgl_notice, launch_chromium, until  # noqa: E402
 
 #: The wiggle: (axis, mm) in the world frame, a closed loop (it ends where it started).
 PATTERN = (("x", 1.0), ("y", 1.0), ("x", -1.0), ("y", -1.0), ("z", -1.0), ("z", 1.0))
 AXES = {"x": np.array([1.0, 0, 0]), "y": np.array([0, 1.0, 0]), "z": np.array([0, 0, 1.0])}
 REACH_MM = 0.1          # "the arm has arrived": within this of where it came to rest (xyz)
-HANDLE_M = 0.045        # where the arrows are pressed: this far out from the gizmo's centre
+# Where the arrows are pressed, this far out from the gizmo's centre (scale 75 mm): presses at
+# 15-30 mm drag the arrow; at 45-72 mm (session 11's 45 mm) they land on another part of the
+# gizmo and translate nothing, in the default view and close up alike (probed in session 12).
+HANDLE_M = 0.025
 ABOVE_GOAL_M = 0.025    # the Record panel's "Move above the goal"
 
 
@@ -179,8 +186,13 @@ def gizmo_drag(page, cams: CameraWatch, box: dict, s0: dict, axis: str, mm: floa
     # whole pixels (Chromium would take fractions; a hand cannot give them)
     start, d = np.round(h), np.round(px_per_mm * sign * mm)
     inside = box["x"] <= h[0] <= box["x"] + box["width"] and box["y"] <= h[1] <= box["y"] + box["height"]
+    # the canvas runs under the floating panels: a press there lands on the panel, not the gizmo
+    visible = bool(page.evaluate("([x, y]) => document.elementFromPoint(x, y)?.tagName === 'CANVAS'",
+                                 [float(start[0]), float(start[1])]))
     out = {"px_per_mm": round(float(np.linalg.norm(px_per_mm)), 3), "drag_px": [int(d[0]), int(d[1])],
-           "handle_on_canvas": bool(inside)}
+           "handle_on_canvas": bool(inside), "handle_visible": visible}
+    if not visible:
+        return out | {"skipped": "the handle is not on the visible 3-D view (off it or under a panel)"}
     if not d.any():
         return out | {"skipped": "under one pixel"}
     drag(page, start, start + d)
@@ -302,7 +314,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--object", default="rectangle")
     ap.add_argument("--seed", default="auto")
-    ap.add_argument("--zoom-distance", type=float, default=0.3)
+    ap.add_argument("--zoom-distance", type=float, default=0.2)
     ap.add_argument("--tol-mm", type=float, default=0.2)
     ap.add_argument("--max-corrections", type=int, default=2)
     ap.add_argument("--modes", default="jog,gizmo,gizmo_zoomed", help="a subset, in this order")
@@ -367,7 +379,13 @@ def main() -> None:
                 views = (("gizmo", None), ("gizmo_zoomed", a.zoom_distance))
                 for name, zoom in (v for v in views if v[0] in wanted):
                     if zoom is not None:
-                        modes[name] = {"camera_distance_m": round(zoom_in(page, cams, box, zoom), 3)}
+                        # as a person would: turn the view onto the gripper, then zoom (the
+                        # wheel dollies toward the orbit target, which the button puts on the TCP)
+                        page.get_by_role("button", name="View the gripper up close", exact=True).click()
+                        until(lambda: abs(float(np.linalg.norm(np.subtract(cams.camera.position,
+                                                                         cams.camera.look_at))) - CLOSE_UP_M) < 0.02, 60)
+                        modes[name] = {"camera_distance_m": round(zoom_in(page, cams, box, zoom), 3),
+                                       "close_up_button": True}
                     else:
                         c = cams.camera
                         modes[name] = {"camera_distance_m": round(float(np.linalg.norm(np.subtract(c.position, c.look_at))), 3)}

@@ -205,6 +205,59 @@ def test_gizmo_on_the_tcp_after_a_typed_move_and_a_small_drag_moves_a_little(pag
     api.post("/api/teleop/stop")
 
 
+def test_close_up_view_centres_the_gizmo_and_a_drag_there_moves_the_arm(page, api, studio):
+    """*View the gripper up close* puts this client's orbit target on the measured TCP at
+    0.3 m, along the view it had: the gizmo is then at the centre of the 3-D view, not under
+    a panel (the wheel zooms toward that target), and its arrow drags there."""
+    from web_panels.teleop import CLOSE_UP_M
+
+    page.set_viewport_size({"width": 1440, "height": 900})   # at 1100 px the right panel covers the centre
+    try:
+        _close_up_and_drag(page, api, studio, CLOSE_UP_M)
+    finally:
+        page.set_viewport_size({"width": 1100, "height": 800})
+
+
+def _close_up_and_drag(page, api, studio, CLOSE_UP_M):
+    tab(page, "Teleop")
+    time.sleep(1.0)                 # the page reports its new canvas size and camera
+    cam = next(iter(studio.view.server.get_clients().values())).camera
+    back0 = np.asarray(cam.position) - np.asarray(cam.look_at)
+    click(page, "View the gripper up close")
+    tcp0 = np.asarray(api.get("/api/state").json()["tcp_pose"])
+    until(lambda: np.linalg.norm(np.asarray(cam.look_at) - tcp0[:3]) < 1e-3, 10)
+    back = np.asarray(cam.position) - np.asarray(cam.look_at)
+    assert abs(np.linalg.norm(back) - CLOSE_UP_M) < 1e-3
+    assert float(back @ back0) / (np.linalg.norm(back) * np.linalg.norm(back0)) > 0.999   # same direction
+    studio._canvas_box = box = page.locator("canvas").first.bounding_box()
+    x, y = _project(studio, tcp0[:3])
+    assert abs(x - (box["x"] + box["width"] / 2)) < 2 and abs(y - (box["y"] + box["height"] / 2)) < 2
+    hit = page.evaluate("([x, y]) => { const e = document.elementFromPoint(x, y); return e && (e.tagName + ' ' + e.className + ' ' + (e.textContent || '').slice(0, 60)); }", [x, y])
+    assert hit.startswith("CANVAS"), (hit, box, page.viewport_size)
+
+    def step_mm():
+        s = api.get("/api/state").json()
+        if s["target_source"] != "gizmo":
+            return None
+        d = np.linalg.norm(np.asarray(s["target"][:3]) - tcp0[:3]) * 1000
+        return d if d > 0.1 else None
+
+    step = None
+    for _ in range(3):              # a press that missed the last drawn frame is pressed again
+        wait_frames(page)
+        x, y = _project(studio, tcp0[:3] + np.array([0.0, 0.0, 0.025]))
+        drag(page, (x, y), (x, y - 10))
+        try:
+            step = until(step_mm, 15)
+            break
+        except AssertionError:
+            continue
+    assert step is not None, "three 10-pixel drags on the close-up gizmo's z arrow commanded nothing"
+    time.sleep(1.0)
+    assert (step_mm() or step) < 10.0      # 10 px close up is a few mm, not a jump
+    api.post("/api/teleop/stop")
+
+
 def test_recording_after_an_object_switch_lands_in_that_objects_dataset(page, api, studio):
     api.post("/api/control/take")
     assert api.post("/api/scene", json={"object": "type-c", "seed": 2}).status_code == 200

@@ -18,6 +18,11 @@ from web_panels.base import Panel, pose_md
 
 #: Jog steps (mm; yaw steps in degrees are the same numbers).
 JOG_STEPS_MM = (0.5, 1.0, 5.0)
+#: "View the gripper up close": the camera this far from the TCP (m). The page's wheel zoom
+#: dollies toward the camera's orbit target, so with the target on the TCP the gizmo stays at
+#: the centre of the view however far one zooms (with the default target, the workspace
+#: centre, zooming in pushed the gizmo off the view or under the panels: bench/bench_teleop.py).
+CLOSE_UP_M = 0.3
 
 
 class GizmoAnchor:
@@ -61,6 +66,7 @@ class TeleopPanel(Panel):
             self.tz = g.add_number("z (mm)", 120.0, step=0.5)
             self.tyaw = g.add_number("yaw (deg)", 0.0, step=0.5)
             self.go = g.add_button("Go")
+        self.close_up = g.add_button("View the gripper up close")
         self.take = g.add_button("Take control")
         self.info = g.add_markdown("")
         self._anchor = GizmoAnchor()
@@ -83,11 +89,31 @@ class TeleopPanel(Panel):
         def _(ev):
             self.ctx.run(ev, "take_control", ok_title="you drive now")
 
+        @self.close_up.on_click
+        def _(ev):
+            self.view_close_up(ev.client)
+
         @self.speed.on_update
         def _(ev):
             if ev.client_id is None:      # our own sync from the server state, not a user
                 return
             self.ctx.run(ev, "teleop_settings", speed=float(self.speed.value) / 1000)
+
+    def view_close_up(self, client, distance_m: float = CLOSE_UP_M) -> None:
+        """Turn this client's camera onto the measured TCP from `distance_m` (m), along its
+        current direction of view: the orbit target on the TCP, so orbiting turns about the
+        gripper and the wheel zooms toward it. The view of one client only (no simulation
+        state, so not a studio command)."""
+        if client is None:
+            return
+        tcp = np.asarray(self.ctx.app.snapshot()["tcp_pose"][:3], dtype=np.float64)
+        cam = client.camera
+        back = np.asarray(cam.position, dtype=np.float64) - np.asarray(cam.look_at, dtype=np.float64)
+        n = float(np.linalg.norm(back))
+        back = back / n if n > 1e-6 else np.array([0.64, -0.6, 0.48])
+        with client.atomic():
+            cam.position = tcp + distance_m * back      # viser moves look_at along with it
+            cam.look_at = tcp
 
     def _typed_edit(self, ev) -> None:
         if getattr(ev, "client_id", None) is not None:      # a person typed: stop following the TCP
