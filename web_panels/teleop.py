@@ -53,7 +53,7 @@ class TeleopPanel(Panel):
                        "(tilts are ignored). Or jog in small steps below. Targets are clamped to the workspace.")
         self.speed = g.add_slider("Speed (mm/s)", min=5, max=150, step=5, initial_value=50)
         self.stop = g.add_button("STOP (any client, any time)", color="red")
-        with g.add_folder("Jog (steps from the measured TCP)", expand_by_default=True):
+        with g.add_folder("Jog (steps from where the arm rests)", expand_by_default=True):
             self.step = g.add_dropdown("Step (mm / °)", [f"{s:g}" for s in JOG_STEPS_MM], initial_value="1")
             self.jog_buttons = {}
             for row in (("x−", "x+", "y−", "y+"), ("z−", "z+", "yaw−", "yaw+")):
