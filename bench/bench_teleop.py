@@ -67,9 +67,9 @@ PATTERN = (("x", 1.0), ("y", 1.0), ("x", -1.0), ("y", -1.0), ("z", -1.0), ("z", 
 AXES = {"x": np.array([1.0, 0, 0]), "y": np.array([0, 1.0, 0]), "z": np.array([0, 0, 1.0])}
 REACH_MM = 0.1          # "the arm has arrived": within this of where it came to rest (xyz)
 # Where the arrows are pressed, this far out from the gizmo's centre (scale 75 mm): presses at
-# 15-30 mm drag the arrow; at 45-72 mm (session 11's 45 mm) they land on a rotation ring (drei's
-# PivotControls: rings at 0.65 x scale, hit-tested 4 x the drawn line width) and translate
-# nothing, in the default view and close up alike (probed in session 12).
+# 15-30 mm drag the arrow; at 45-72 mm (session 11's 45 mm) they translate nothing, in the
+# default view and close up alike (probed in session 12; near 49 mm drei's rotation rings,
+# at 0.65 x scale and hit-tested 4 x the line width, take the press; 60-72 mm: not found).
 HANDLE_M = 0.025
 ABOVE_GOAL_M = 0.025    # the Record panel's "Move above the goal"
 
