@@ -51,9 +51,14 @@ def ray_process_cpu(me: int) -> dict[str, float]:
         pid = int(p.rsplit("/", 1)[1])
         if pid != me and "ray" not in cmd:
             continue
-        name = "driver" if pid == me else (cmd.split()[0].rsplit("/", 1)[-1] if cmd.startswith("/") and ".py" not in cmd
-                                           else next((w.rsplit("/", 1)[-1] for w in cmd.split() if w.endswith(".py")),
-                                                     cmd.split()[0]))
+        # a Python process by its script (argv[1]), a binary (GCS, raylet) by its executable;
+        # ray::NAME workers as they name themselves. (Scanning argv for any ".py" named the
+        # raylet after a script in its --python_worker_command.)
+        argv = cmd.split()
+        exe = argv[0].rsplit("/", 1)[-1]
+        script = next((w for w in argv[1:3] if w.endswith(".py")), None)
+        name = "driver" if pid == me else (script.rsplit("/", 1)[-1] if exe.startswith("python") and script
+                                           else exe)
         out[name] = round(out.get(name, 0.0) + (int(st[11]) + int(st[12])) / tick, 2)
     return out
 

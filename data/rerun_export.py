@@ -154,14 +154,9 @@ def _episode_views(base: str, cameras: Sequence[str], label=None) -> rrb.Contain
     contact = rrb.TimeSeriesView(origin=base, name="contact", contents=[f"{base}/contact"],
                                  plot_legend=rrb.PlotLegend(visible=False),
                                  overrides={f"{base}/contact": rr.SeriesLines.from_fields(interpolation_mode=step)})
-    left = [rrb.Spatial3DView(origin=f"{base}/world", contents="$origin/**", name="world: TCP path, goal")]
-    if cameras:
-        left.append(rrb.Horizontal(*(rrb.Spatial2DView(origin=f"{base}/{cam}", contents="$origin", name=cam)
-                                     for cam in cameras)))
+    world = rrb.Spatial3DView(origin=f"{base}/world", contents="$origin/**", name="world: TCP path, goal")
     name = base.rsplit("/", 1)[-1] + (f" ({label})" if label else "")
-    return rrb.Horizontal(rrb.Vertical(*left, row_shares=[3, 2][:len(left)]), rrb.Vertical(*dp, contact),
-                          rrb.TextDocumentView(origin=f"{base}/meta", contents="$origin", name="meta"),
-                          column_shares=[5, 5, 2], name=name)
+    return _tab(base, world, cameras, [*dp, contact], "meta", name)
 
 
 def dataset_blueprint(episodes: Sequence[Mapping]) -> rrb.Blueprint:
@@ -173,9 +168,7 @@ def dataset_blueprint(episodes: Sequence[Mapping]) -> rrb.Blueprint:
     overview = rrb.Spatial3DView(origin="/episodes", contents=[f"{e['base']}/world/**" for e in episodes],
                                  name=f"all {len(episodes)} episodes: world")
     tabs = [_episode_views(e["base"], e.get("cameras") or [], e.get("label")) for e in episodes[:DATASET_TABS]]
-    root = rrb.Tabs(overview, *tabs, active_tab=1 if tabs else 0, name="episodes")
-    return rrb.Blueprint(root, rrb.BlueprintPanel(state="collapsed"), rrb.SelectionPanel(state="collapsed"),
-                         rrb.TimePanel(timeline="sim_time"), auto_layout=False, auto_views=False)
+    return _blueprint(rrb.Tabs(overview, *tabs, active_tab=1 if tabs else 0, name="episodes"))
 
 
 # ---------------------------------------------------------------------------- rollouts
@@ -331,16 +324,27 @@ def _trial_views(base: str, *, success=None, images: bool = True, start=None, go
                                                                  interpolation_mode=step)})
     world = rrb.Spatial3DView(origin=f"{base}/world", contents="$origin/**",
                               name="world: TCP path, goal, socket, samples", eye_controls=_eye(start, goal))
-    left = [world]
-    if images:
-        left.append(rrb.Horizontal(*(rrb.Spatial2DView(origin=f"{base}/{cam}", contents="$origin", name=cam)
-                                     for cam in ("wrist_a", "wrist_b"))))
     name = base.rsplit("/", 1)[-1] + ("" if success is None else (" ✓" if success else " ✗"))
-    return rrb.Horizontal(
-        rrb.Vertical(*left, row_shares=[3, 2][:len(left)]),
-        rrb.Vertical(*dp, phase),
-        rrb.TextDocumentView(origin=f"{base}/summary", contents="$origin", name="summary"),
-        column_shares=[5, 5, 2], name=name)
+    return _tab(base, world, ("wrist_a", "wrist_b") if images else (), [*dp, phase], "summary", name)
+
+
+def _tab(base: str, world: rrb.Spatial3DView, cameras: Sequence[str], series: Sequence, text: str,
+         name: str) -> rrb.Container:
+    """The layout of one trial or episode: the 3D world over the wrist views (`cameras`, none
+    when no images were logged) | the time series | the text document ``base/text``."""
+    left = [world]
+    if cameras:
+        left.append(rrb.Horizontal(*(rrb.Spatial2DView(origin=f"{base}/{cam}", contents="$origin", name=cam)
+                                     for cam in cameras)))
+    return rrb.Horizontal(rrb.Vertical(*left, row_shares=[3, 2][:len(left)]), rrb.Vertical(*series),
+                          rrb.TextDocumentView(origin=f"{base}/{text}", contents="$origin", name=text),
+                          column_shares=[5, 5, 2], name=name)
+
+
+def _blueprint(root: rrb.Container) -> rrb.Blueprint:
+    """A recording's blueprint: `root`, the side panels collapsed, the sim_time timeline."""
+    return rrb.Blueprint(root, rrb.BlueprintPanel(state="collapsed"), rrb.SelectionPanel(state="collapsed"),
+                         rrb.TimePanel(timeline="sim_time"), auto_layout=False, auto_views=False)
 
 
 def rollout_blueprint(trials: Sequence[Mapping]) -> rrb.Blueprint:
@@ -359,8 +363,7 @@ def rollout_blueprint(trials: Sequence[Mapping]) -> rrb.Blueprint:
         overview = rrb.Spatial3DView(origin="/trials", contents=[f"{t['base']}/world/**" for t in trials],
                                      name=f"all {len(trials)} trials: world")
         root = rrb.Tabs(overview, *tabs, active_tab=1, name="trials")
-    return rrb.Blueprint(root, rrb.BlueprintPanel(state="collapsed"), rrb.SelectionPanel(state="collapsed"),
-                         rrb.TimePanel(timeline="sim_time"), auto_layout=False, auto_views=False)
+    return _blueprint(root)
 
 
 def blueprint_views(rrd) -> list[dict]:

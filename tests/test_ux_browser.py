@@ -177,6 +177,19 @@ def test_gizmo_on_the_tcp_after_a_typed_move_and_a_small_drag_moves_a_little(pag
     studio._canvas_box = page.locator("canvas").first.bounding_box()
     tcp0 = np.asarray(api.get("/api/state").json()["tcp_pose"])
 
+    step, later = _drag_z_arrow_up(page, api, studio, tcp0, 0.045)
+    step = max(step, later or 0.0)
+    assert step < 25.0, f"a 10-pixel drag commanded {step:.1f} mm"
+    api.post("/api/teleop/stop")
+
+
+def _drag_z_arrow_up(page, api, studio, tcp0, out_m: float) -> tuple[float, float | None]:
+    """Press the gizmo's z arrow `out_m` (m) above the TCP `tcp0` and drag 10 px up (5 moves
+    of 2 px, 0.05 s apart). Returns (the step it commanded first, mm; the step 1 s later, or
+    None), from the API's gizmo target. The page's hit test uses the gizmo's pose of its last
+    drawn frame, and software WebGL draws about one frame a second here: wait for two frames
+    after the gizmo moved, and press again if a press still missed it (the full suite's one
+    failure of session 9). A retry cannot hide a jump: every press is the same 10-pixel drag."""
     def step_mm():
         s = api.get("/api/state").json()
         if s["target_source"] != "gizmo":
@@ -184,25 +197,19 @@ def test_gizmo_on_the_tcp_after_a_typed_move_and_a_small_drag_moves_a_little(pag
         d = np.linalg.norm(np.asarray(s["target"][:3]) - tcp0[:3]) * 1000
         return d if d > 0.1 else None
 
-    # The page's hit test uses the gizmo's pose of its last drawn frame, and software WebGL
-    # draws about one frame a second here: wait for two frames after the gizmo moved, and
-    # press again if a press still missed it (the full suite's one failure of session 9).
-    # A retry cannot hide a jump: every press is the same 10-pixel drag, checked below.
     step = None
     for _ in range(3):
         wait_frames(page)
-        x, y = _project(studio, tcp0[:3] + np.array([0.0, 0.0, 0.045]))
-        drag(page, (x, y), (x, y - 10))          # 5 moves of 2 px, 0.05 s apart
+        x, y = _project(studio, tcp0[:3] + np.array([0.0, 0.0, out_m]))
+        drag(page, (x, y), (x, y - 10))
         try:
             step = until(step_mm, 15)
             break
         except AssertionError:
             continue
-    assert step is not None, "three 10-pixel drags on the gizmo's z arrow commanded nothing"
+    assert step is not None, f"three 10-pixel drags on the gizmo's z arrow ({out_m * 1000:.0f} mm out) commanded nothing"
     time.sleep(1.0)
-    step = max(step, step_mm() or 0.0)
-    assert step < 25.0, f"a 10-pixel drag commanded {step:.1f} mm"
-    api.post("/api/teleop/stop")
+    return step, step_mm()
 
 
 def test_close_up_view_centres_the_gizmo_and_a_drag_there_moves_the_arm(page, api, studio):
@@ -235,26 +242,8 @@ def _close_up_and_drag(page, api, studio, CLOSE_UP_M):
     hit = page.evaluate("([x, y]) => { const e = document.elementFromPoint(x, y); return e && (e.tagName + ' ' + e.className + ' ' + (e.textContent || '').slice(0, 60)); }", [x, y])
     assert hit.startswith("CANVAS"), (hit, box, page.viewport_size)
 
-    def step_mm():
-        s = api.get("/api/state").json()
-        if s["target_source"] != "gizmo":
-            return None
-        d = np.linalg.norm(np.asarray(s["target"][:3]) - tcp0[:3]) * 1000
-        return d if d > 0.1 else None
-
-    step = None
-    for _ in range(3):              # a press that missed the last drawn frame is pressed again
-        wait_frames(page)
-        x, y = _project(studio, tcp0[:3] + np.array([0.0, 0.0, 0.025]))
-        drag(page, (x, y), (x, y - 10))
-        try:
-            step = until(step_mm, 15)
-            break
-        except AssertionError:
-            continue
-    assert step is not None, "three 10-pixel drags on the close-up gizmo's z arrow commanded nothing"
-    time.sleep(1.0)
-    assert (step_mm() or step) < 10.0      # 10 px close up is a few mm, not a jump
+    step, later = _drag_z_arrow_up(page, api, studio, tcp0, 0.025)
+    assert (later or step) < 10.0      # 10 px close up is a few mm, not a jump
     api.post("/api/teleop/stop")
 
 
