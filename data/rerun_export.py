@@ -19,8 +19,8 @@ Each rollout file carries a rerun blueprint (`rollout_blueprint`, sent by `close
 per trial the 3D view of its ``world/`` (the wrist images are not under ``world/`` and are not
 in it: they have no Pinhole, so a 3D view could not place them), one time-series view per Δp
 component with pred / true / spread, the phase (and success), both wrist views and the summary;
-with several trials one tab per trial and an "all trials" tab (every trial's ``world/`` in one
-3D view). The entities are named explicitly: rerun 0.47's view queries accept ``/**`` only as
+with several trials one tab per trial (at most 24, failures first: `tabbed_trials`) and an
+"all trials" tab (every trial's ``world/`` in one 3D view). The entities are named explicitly: rerun 0.47's view queries accept ``/**`` only as
 a suffix, not a wildcard inside a path (``/trials/*/delta_p/...``).
 
 Per episode, under ``episodes/<object>_<id8>/`` (world frame z up, metres):
@@ -349,21 +349,38 @@ def _blueprint(root: rrb.Container) -> rrb.Blueprint:
 
 def rollout_blueprint(trials: Sequence[Mapping]) -> rrb.Blueprint:
     """The layout a rollout recording opens with: for one trial its views (`_trial_views`); for
-    several, one tab per trial (the first active) after an "all trials" tab whose 3D view shows
+    several, one tab per trial (`tabbed_trials`: at most `ROLLOUT_TABS`, failures first; the
+    first active) after an "all trials" tab whose 3D view shows
     every trial's ``world/`` (the TCP paths, goals, sockets in the one world frame).
 
     trials: per trial a mapping with ``base`` (its entity path, as `log_trial` returns it),
     optional ``success``, ``images`` (whether wrist views were logged), ``start`` and ``goal``
     (TCP start and goal positions, m, world: where the 3D view's camera looks)."""
-    tabs = [_trial_views(t["base"], success=t.get("success"), images=t.get("images", True), start=t.get("start"),
-                         goal=t.get("goal")) for t in trials]
-    if len(tabs) == 1:
-        root = tabs[0]
-    else:
-        overview = rrb.Spatial3DView(origin="/trials", contents=[f"{t['base']}/world/**" for t in trials],
-                                     name=f"all {len(trials)} trials: world")
-        root = rrb.Tabs(overview, *tabs, active_tab=1, name="trials")
-    return _blueprint(root)
+    def views(t):
+        return _trial_views(t["base"], success=t.get("success"), images=t.get("images", True), start=t.get("start"),
+                            goal=t.get("goal"))
+
+    if len(trials) == 1:
+        return _blueprint(views(trials[0]))
+    overview = rrb.Spatial3DView(origin="/trials", contents=[f"{t['base']}/world/**" for t in trials],
+                                 name=f"all {len(trials)} trials: world")
+    tabs = [views(t) for t in tabbed_trials(trials)]
+    return _blueprint(rrb.Tabs(overview, *tabs, active_tab=1, name="trials"))
+
+
+ROLLOUT_TABS = 24       # per-trial tabs in a rollout blueprint (the overview holds them all)
+
+
+def tabbed_trials(trials: Sequence[Mapping], limit: int = ROLLOUT_TABS) -> list[Mapping]:
+    """The trials that get a tab of their own: every trial when there are at most `limit`,
+    else the failed ones first, then the rest, each in trial order, `limit` in all. A 150-trial
+    evaluation would otherwise open with 150 tabs of 9 views each; the failures are what a
+    user opens it for, and every trial stays in the overview and the entity tree."""
+    if len(trials) <= limit:
+        return list(trials)
+    failed = [t for t in trials if t.get("success") is False]
+    rest = [t for t in trials if t.get("success") is not False]
+    return (failed + rest)[:limit]
 
 
 def blueprint_views(rrd) -> list[dict]:

@@ -11,7 +11,7 @@ import socket
 import numpy as np
 from rrd_blueprint import assert_rollout_blueprint, recording_entities, view_entities
 
-from data.rerun_export import blueprint_views, record_trials
+from data.rerun_export import ROLLOUT_TABS, blueprint_views, record_trials
 from tools.rerun_screenshot import WebViewer, pb, trial_ticks, unpb
 
 
@@ -83,6 +83,23 @@ def test_recording_carries_its_blueprint_several_trials(tmp_path):
     rrd = _tiny_rrd(tmp_path / "three.rrd", n=3)
     views = assert_rollout_blueprint(rrd, [f"trials/{k:03d}_usb-3" for k in range(3)])
     assert len(views) == 1 + 3 * 9, [(v["class"], v["origin"]) for v in views]
+
+
+def test_a_long_evaluation_opens_with_its_failures_tabbed_and_every_trial_in_the_overview(tmp_path):
+    # 30 trials, 3 failed late: 24 tabs (the failures first), not 30; all 30 in the 3D overview
+    failed = {5, 27, 29}
+    trials = [{**_trial(k), "success": k not in failed} for k in range(30)]
+    rrd = record_trials(tmp_path / "thirty.rrd", trials)
+    views = blueprint_views(rrd)
+    assert len(views) == 1 + ROLLOUT_TABS * 9, len(views)
+    tabbed = {v["origin"].strip("/").split("/")[1] for v in views if v["class"] == "3D" and v["origin"] != "/trials"}
+    passed = [k for k in range(30) if k not in failed]
+    want = {f"{k:03d}_usb-3" for k in [*sorted(failed), *passed[:ROLLOUT_TABS - len(failed)]]}
+    assert tabbed == want, sorted(tabbed ^ want)
+    paths, _, _ = recording_entities(rrd)
+    overview = [v for v in views if v["class"] == "3D" and v["origin"] == "/trials"]
+    assert len(overview) == 1 and overview[0]["name"] == "all 30 trials: world"
+    assert {f"/trials/{k:03d}_usb-3/world/tcp" for k in range(30)} <= view_entities(overview[0], paths)
 
 
 def test_a_recording_without_blueprint_reads_back_no_views(tmp_path):
