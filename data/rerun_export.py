@@ -371,11 +371,13 @@ def rollout_blueprint(trials: Sequence[Mapping]) -> rrb.Blueprint:
 ROLLOUT_TABS = 24       # per-trial tabs in a rollout blueprint (the overview holds them all)
 
 
-def tabbed_trials(trials: Sequence[Mapping], limit: int = ROLLOUT_TABS) -> list[Mapping]:
+def tabbed_trials(trials: Sequence[Mapping], limit: int | None = None) -> list[Mapping]:
     """The trials that get a tab of their own: every trial when there are at most `limit`,
     else the failed ones first, then the rest, each in trial order, `limit` in all. A 150-trial
     evaluation would otherwise open with 150 tabs of 9 views each; the failures are what a
-    user opens it for, and every trial stays in the overview and the entity tree."""
+    user opens it for, and every trial stays in the overview and the entity tree. `limit`
+    defaults to `ROLLOUT_TABS`, read when called."""
+    limit = ROLLOUT_TABS if limit is None else limit
     if len(trials) <= limit:
         return list(trials)
     failed = [t for t in trials if t.get("success") is False]

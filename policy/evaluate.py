@@ -145,13 +145,18 @@ class PredictorSpec:
     ddim_steps: int | None = None
     device: str = "cpu"
     aggregate: str | None = None
+    ensemble: tuple[str, ...] = ()      # further checkpoints whose samples join the first's
 
     def build(self) -> Predictor:
         from policy.checkpoint import load_checkpoint
-        from policy.rollout import PolicyPredictor
+        from policy.rollout import EnsemblePredictor, PolicyPredictor
 
-        pol, _ = load_checkpoint(self.checkpoint, device=self.device)
-        return PolicyPredictor(pol, n_samples=self.n_samples, ddim_steps=self.ddim_steps, aggregate=self.aggregate)
+        members = []
+        for path in (self.checkpoint, *self.ensemble):
+            pol, _ = load_checkpoint(path, device=self.device)
+            members.append(PolicyPredictor(pol, n_samples=self.n_samples, ddim_steps=self.ddim_steps,
+                                           aggregate=self.aggregate))
+        return members[0] if len(members) == 1 else EnsemblePredictor(members)
 
 
 def _worker_setup(pspec: PredictorSpec | None, cfg: EvalConfig, predictor: Predictor | None = None) -> dict:

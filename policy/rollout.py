@@ -55,6 +55,34 @@ class PolicyPredictor:
         return self.policy.cfg.camera()
 
 
+class EnsemblePredictor:
+    """Pool the Δp samples of several PolicyPredictors: (img_a, img_b) -> (M·K, 4), member
+    by member, reduced by the first member's aggregate. Every member must see the same wrist
+    views (camera config and image size), or the pool would mix different observations."""
+
+    def __init__(self, members: list):
+        if len(members) < 2:
+            raise ValueError("an ensemble needs at least two checkpoints")
+        cams = [m.camera for m in members]
+        if any(c != cams[0] for c in cams[1:]):
+            raise ValueError(f"ensemble members were trained on different wrist views: {cams}")
+        self.members = list(members)
+        self.aggregate = members[0].aggregate
+        self.policy = members[0].policy
+
+    def reseed(self, seed: int) -> None:
+        """Each member its own noise stream, all derived from the trial's seed."""
+        for i, m in enumerate(self.members):
+            m.reseed(int(seed) + 7919 * i)
+
+    def __call__(self, img_a: np.ndarray, img_b: np.ndarray) -> np.ndarray:
+        return np.concatenate([m(img_a, img_b) for m in self.members], axis=0)
+
+    @property
+    def camera(self) -> dict:
+        return self.members[0].camera
+
+
 def mean_delta(samples: np.ndarray, symmetry: int) -> np.ndarray:
     """Mean of (K, 4) Δp samples; the yaw is averaged on the circle of its symmetry."""
     m = samples.mean(axis=0)

@@ -133,11 +133,38 @@ def test_aggregate_is_a_checkpoint_setting_with_the_mean_for_old_ones():
         aggregate_delta(np.zeros((4, 4)), 1, "mode")
 
 
+def test_an_ensemble_pools_each_members_samples_with_its_own_noise(tiny_ckpt):
+    from policy.checkpoint import load_checkpoint
+    from policy.evaluate import PredictorSpec
+    from policy.rollout import EnsemblePredictor, PolicyPredictor
+
+    img = np.random.default_rng(0).integers(0, 255, (96, 96, 3), np.uint8)
+    ens = PredictorSpec(str(tiny_ckpt), n_samples=3, ensemble=(str(tiny_ckpt),)).build()
+    assert isinstance(ens, EnsemblePredictor) and len(ens.members) == 2
+    ens.reseed(7)
+    a = ens(img, img)
+    assert a.shape == (6, 4)
+    # same weights, each member its own stream: the halves differ, and a reseed repeats both
+    assert not np.allclose(a[:3], a[3:])
+    ens.reseed(7)
+    assert np.array_equal(ens(img, img), a)
+    one = PolicyPredictor(load_checkpoint(tiny_ckpt)[0], n_samples=3)
+    one.reseed(7)
+    assert np.array_equal(one(img, img), a[:3])          # the first member is the checkpoint alone
+    assert not isinstance(PredictorSpec(str(tiny_ckpt)).build(), EnsemblePredictor)
+    other = PolicyPredictor(load_checkpoint(tiny_ckpt)[0])
+    other.policy.cfg.image_size = 128                    # trained on other views: refused
+    with pytest.raises(ValueError, match="different wrist views"):
+        EnsemblePredictor([one, other])
+    with pytest.raises(ValueError, match="at least two"):
+        EnsemblePredictor([one])
+
+
 def test_eval_cli_json_shape(tiny_ckpt, tmp_path):
     out = tmp_path / "e.json"
     p = subprocess.run([sys.executable, "-m", "studio.cli", "eval", "--checkpoint", str(tiny_ckpt), "--objects",
                         f"rectangle,{ROOT / 'tests/data/hex-12.toml'}", "--trials", "1", "--seed", "2", "--json", str(out),
-                        "--c2f", "noise_m=0.002", "--aggregate", "median"],
+                        "--c2f", "noise_m=0.002", "--aggregate", "median", "--ensemble", str(tiny_ckpt)],
                        capture_output=True, text=True, env=ENV, timeout=600)
     assert p.returncode == 0, p.stderr
     d = json.loads(out.read_text())
@@ -146,6 +173,7 @@ def test_eval_cli_json_shape(tiny_ckpt, tmp_path):
         assert {"object", "split", "trials", "successes", "within_1cm", "within_5mm", "mean_steps"} <= set(r)
     assert d["config"]["controller"] == "c2f" and len(d["trials"]) == 2
     assert d["config"]["c2f"] == {"noise_m": 0.002} and d["config"]["aggregate"] == "median"
+    assert d["config"]["ensemble"] == [str(tiny_ckpt)]
     assert {"phases", "delta_p_pred", "delta_p_true"} <= set(d["trials"][0])
     assert "| rectangle |" in p.stdout
 

@@ -174,7 +174,7 @@ def cmd_eval(a) -> int:
         markdown_table,
     )
     from policy.controller import c2f_overrides
-    from policy.rollout import PolicyPredictor
+    from policy.rollout import EnsemblePredictor, PolicyPredictor
 
     if a.rrd and uses_ray(a.workers, a.ray_address):
         die("--rrd records in this process: use it with --workers 1 and no --ray-address")
@@ -197,6 +197,16 @@ def cmd_eval(a) -> int:
         pol, _meta, ckpt = load_policy(a.checkpoint, device)
         predictor = PolicyPredictor(pol, n_samples=a.samples, ddim_steps=a.ddim_steps, seed=a.seed,
                                     aggregate=a.aggregate)
+        if a.ensemble:
+            members = [predictor] + [PolicyPredictor(load_policy(p, device)[0], n_samples=a.samples,
+                                                     ddim_steps=a.ddim_steps, seed=a.seed, aggregate=a.aggregate)
+                                     for p in a.ensemble]
+            try:
+                predictor = EnsemblePredictor(members)
+            except ValueError as e:
+                die(str(e))
+    elif a.ensemble:
+        die("--ensemble pools policy samples; the oracle controller has none")
     t0 = time.time()
     bar, cb = progress_bar(len(specs) * cfg.trials, "eval")
     n_done = [0]
@@ -209,7 +219,8 @@ def cmd_eval(a) -> int:
 
     try:
         if uses_ray(a.workers, a.ray_address):
-            pspec = PredictorSpec(str(ckpt), a.samples, a.ddim_steps, device, a.aggregate) if ckpt else None
+            pspec = (PredictorSpec(str(ckpt), a.samples, a.ddim_steps, device, a.aggregate, tuple(a.ensemble))
+                     if ckpt else None)
             rows, trials = evaluate_workers(specs, pspec, cfg, workers=a.workers, address=a.ray_address,
                                             on_trial=on_trial, predictor=predictor)
         elif a.rrd:
@@ -234,7 +245,7 @@ def cmd_eval(a) -> int:
         "checkpoint": str(ckpt) if ckpt else None, "controller": a.controller, "trials": a.trials,
         "seed": a.seed, "scenes": a.scenes, "perturb": a.perturb, "offset_cm": list(offset),
         "clearance_mm": a.clearance_mm, "distractors": list(dist) if dist else None, "ddim_steps": a.ddim_steps,
-        "n_samples": a.samples, "aggregate": predictor.aggregate if predictor is not None else None, "c2f": cfg.c2f, "workers": a.workers, "ray_address": a.ray_address, "device": device,
+        "n_samples": a.samples, "ensemble": list(a.ensemble), "aggregate": predictor.aggregate if predictor is not None else None, "c2f": cfg.c2f, "workers": a.workers, "ray_address": a.ray_address, "device": device,
         "command": command_line(), "wall_s": round(time.time() - t0, 1)},
         "trials": trials}
     print(markdown_table(rows))
@@ -382,6 +393,9 @@ def register(sub, groups) -> None:
     s.add_argument("--samples", type=int, default=None, help="diffusion samples per tick")
     s.add_argument("--aggregate", default=None, choices=list(AGGREGATES),
                    help="how the samples become one Δp (default: the checkpoint's)")
+    s.add_argument("--ensemble", action="append", default=[], metavar="CKPT",
+                   help="also sample this checkpoint each tick and pool its samples with --checkpoint's "
+                        "(same wrist views); repeatable")
     config_arg(s, EvalConfig, "clearance_mm", type=float)
     s.add_argument("--distractors", default=None, help="LO-HI distractor count")
     s.add_argument("--c2f", action="append", default=[], metavar="KEY=VALUE",
