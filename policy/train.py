@@ -164,16 +164,6 @@ def cpu_count() -> int:
         return os.cpu_count() or 1
 
 
-def cpu_has_bf16() -> bool:
-    """Whether this CPU has bf16 matrix instructions (AMX-BF16 or AVX512-BF16; Linux flags)."""
-    try:
-        with open("/proc/cpuinfo") as f:
-            flags = f.read()
-    except OSError:
-        return False
-    return " amx_bf16" in flags or " avx512_bf16" in flags
-
-
 PRECISIONS = ("auto", "fp32", "bf16")
 
 
