@@ -20,8 +20,9 @@ per trial the 3D view of its ``world/`` (the wrist images are not under ``world/
 in it: they have no Pinhole, so a 3D view could not place them), one time-series view per Δp
 component with pred / true / spread, the phase (and success), both wrist views and the summary;
 with several trials one tab per trial (at most 24, failures first: `tabbed_trials`) and an
-"all trials" tab (every trial's ``world/`` in one 3D view). The entities are named explicitly: rerun 0.47's view queries accept ``/**`` only as
-a suffix, not a wildcard inside a path (``/trials/*/delta_p/...``).
+"all trials" tab (every trial's ``world/`` in one 3D view). The entities are named
+explicitly: rerun 0.47's view queries accept ``/**`` only as a suffix, not a wildcard inside
+a path (``/trials/*/delta_p/...``).
 
 Per episode, under ``episodes/<object>_<id8>/`` (world frame z up, metres):
     world/tcp          Transform3D over time (TCP pose: translation + yaw quaternion),
@@ -350,8 +351,8 @@ def _blueprint(root: rrb.Container) -> rrb.Blueprint:
 def rollout_blueprint(trials: Sequence[Mapping]) -> rrb.Blueprint:
     """The layout a rollout recording opens with: for one trial its views (`_trial_views`); for
     several, one tab per trial (`tabbed_trials`: at most `ROLLOUT_TABS`, failures first; the
-    first active) after an "all trials" tab whose 3D view shows
-    every trial's ``world/`` (the TCP paths, goals, sockets in the one world frame).
+    first active) after an "all trials" tab whose 3D view shows every trial's ``world/`` (the
+    TCP paths, goals, sockets in the one world frame).
 
     trials: per trial a mapping with ``base`` (its entity path, as `log_trial` returns it),
     optional ``success``, ``images`` (whether wrist views were logged), ``start`` and ``goal``
