@@ -149,14 +149,10 @@ class PredictorSpec:
 
     def build(self) -> Predictor:
         from policy.checkpoint import load_checkpoint
-        from policy.rollout import EnsemblePredictor, PolicyPredictor
+        from policy.rollout import make_predictor
 
-        members = []
-        for path in (self.checkpoint, *self.ensemble):
-            pol, _ = load_checkpoint(path, device=self.device)
-            members.append(PolicyPredictor(pol, n_samples=self.n_samples, ddim_steps=self.ddim_steps,
-                                           aggregate=self.aggregate))
-        return members[0] if len(members) == 1 else EnsemblePredictor(members)
+        pols = [load_checkpoint(path, device=self.device)[0] for path in (self.checkpoint, *self.ensemble)]
+        return make_predictor(pols, self.n_samples, self.ddim_steps, self.aggregate)
 
 
 def _worker_setup(pspec: PredictorSpec | None, cfg: EvalConfig, predictor: Predictor | None = None) -> dict:

@@ -83,6 +83,15 @@ class EnsemblePredictor:
         return self.members[0].camera
 
 
+def make_predictor(policies: list, n_samples: int | None = None, ddim_steps: int | None = None,
+                   aggregate: str | None = None, seed: int = 0):
+    """One policy's `PolicyPredictor`, or for several an `EnsemblePredictor` of them (the
+    first one's aggregate), all with the same sampler settings."""
+    members = [PolicyPredictor(p, n_samples=n_samples, ddim_steps=ddim_steps, seed=seed, aggregate=aggregate)
+               for p in policies]
+    return members[0] if len(members) == 1 else EnsemblePredictor(members)
+
+
 def mean_delta(samples: np.ndarray, symmetry: int) -> np.ndarray:
     """Mean of (K, 4) Δp samples; the yaw is averaged on the circle of its symmetry."""
     m = samples.mean(axis=0)

@@ -174,7 +174,7 @@ def cmd_eval(a) -> int:
         markdown_table,
     )
     from policy.controller import c2f_overrides
-    from policy.rollout import EnsemblePredictor, PolicyPredictor
+    from policy.rollout import make_predictor
 
     if a.rrd and uses_ray(a.workers, a.ray_address):
         die("--rrd records in this process: use it with --workers 1 and no --ray-address")
@@ -195,16 +195,11 @@ def cmd_eval(a) -> int:
     predictor, ckpt = None, None
     if a.controller != "oracle":
         pol, _meta, ckpt = load_policy(a.checkpoint, device)
-        predictor = PolicyPredictor(pol, n_samples=a.samples, ddim_steps=a.ddim_steps, seed=a.seed,
-                                    aggregate=a.aggregate)
-        if a.ensemble:
-            members = [predictor] + [PolicyPredictor(load_policy(p, device)[0], n_samples=a.samples,
-                                                     ddim_steps=a.ddim_steps, seed=a.seed, aggregate=a.aggregate)
-                                     for p in a.ensemble]
-            try:
-                predictor = EnsemblePredictor(members)
-            except ValueError as e:
-                die(str(e))
+        pols = [pol] + [load_policy(p, device)[0] for p in a.ensemble]
+        try:
+            predictor = make_predictor(pols, a.samples, a.ddim_steps, a.aggregate, seed=a.seed)
+        except ValueError as e:
+            die(str(e))
     elif a.ensemble:
         die("--ensemble pools policy samples; the oracle controller has none")
     t0 = time.time()

@@ -23,6 +23,8 @@ $S train --data "$R/u6_paper" "$R/u6_universe" "$R/u6_topface" "$R/u6_round" "$R
   --init $R/u8w/init_w64.safetensors --out "$R/u8w/universe_u8w.safetensors" \
   --steps 5000 --batch 32 --lr 1e-4 --yaw-weight 4 --ckpt-every 250 --val-every 2500 --seed 28 \
   --precision bf16 --threads 2 --preload --fraction 0.85 --max-wall-s 4200 > $D/train.log 2>&1
+# the committed record is the summary line, not the progress bars
+tr '\r' '\n' < $D/train.log | grep '^{' | tail -1 > $D/train_summary.log || true
 echo "train done $(date)"
 [[ $(done_steps $R/u8w/universe_u8w.json) == 5000 ]] || { echo "training stopped early (wall limit): resume by re-running"; exit 0; }
 for s in 0 1; do
