@@ -1,4 +1,4 @@
-"""Teleop for the close-contact wiggle: the Teleop panel's jog buttons against the drag gizmo,
+"""Teleop for the close-contact wiggle: the Teleop panel's jog buttons and keyboard against the drag gizmo,
 in the real page (headless Chromium, software WebGL) against a real `studio serve`
 subprocess, in the same run (issue 16, item 5).
 
@@ -13,6 +13,7 @@ Record → *Move above the goal* (the goal + 25 mm in z), Teleop → *Take contr
 wiggle, PATTERN (a 1 mm square in x / y around the hole, then 1 mm down and up), once per mode:
 
 - `jog`: one click on x+ / y+ / x− / y− / z− / z+ with the panel's default 1 mm step;
+- `keys`: one key press each (W / A / S / D / F / R) in the panel's keyboard box, 1 mm step;
 - `gizmo`: a drag of the arrow the move runs along, pressed 45 mm out along it and dragged
   by the pixels that 1 mm makes at that point through the page's own camera (decoded from the
   camera messages the page sends to its server, `tools.page_gizmo.CameraWatch`), in the
@@ -154,6 +155,25 @@ def jog_move(page, probe: Probe, axis: str, mm: float) -> dict:
     bb = page.get_by_role("button", name=f"{axis}{'+' if mm > 0 else '−'}", exact=True).bounding_box()
     t0 = time.monotonic()
     page.mouse.click(bb["x"] + bb["width"] / 2, bb["y"] + bb["height"] / 2)
+    f = probe.follow(t0, s0["stats"]["commands"])
+    return {"axis": axis, "mm": mm, "inputs": 1, "missed": 0 if f["command_s"] is not None else 1,
+            "input_to_command_s": _r(f["command_s"]), "input_to_settled_s": _r(f.get("settled_s")),
+            "release_to_settled_s": _r(f.get("settled_s")),
+            "last_command_to_settled_s": _r(f["settled_s"] - f["last_command_s"] if f["command_s"] is not None else None),
+            "residual_mm": _r(f.get("residual_mm")),
+            **displacement(s0, f["state"], axis, mm)}
+
+
+# ------------------------------------------------------------- the keyboard box
+KEYS = {("x", 1): "w", ("x", -1): "s", ("y", 1): "a", ("y", -1): "d", ("z", 1): "r", ("z", -1): "f"}
+
+
+def keys_move(page, probe: Probe, axis: str, mm: float) -> dict:
+    """One key press in the Teleop panel's keyboard box (focused once, by a click, before
+    the first move), with the studio's default 1 mm step."""
+    s0 = probe.at_rest()
+    t0 = time.monotonic()
+    page.keyboard.press(KEYS[(axis, 1 if mm > 0 else -1)])
     f = probe.follow(t0, s0["stats"]["commands"])
     return {"axis": axis, "mm": mm, "inputs": 1, "missed": 0 if f["command_s"] is not None else 1,
             "input_to_command_s": _r(f["command_s"]), "input_to_settled_s": _r(f.get("settled_s")),
@@ -318,7 +338,7 @@ def main() -> None:
     ap.add_argument("--zoom-distance", type=float, default=0.2)
     ap.add_argument("--tol-mm", type=float, default=0.2)
     ap.add_argument("--max-corrections", type=int, default=2)
-    ap.add_argument("--modes", default="jog,gizmo,gizmo_zoomed", help="a subset, in this order")
+    ap.add_argument("--modes", default="jog,keys,gizmo,gizmo_zoomed", help="a subset, in this order")
     ap.add_argument("--out", default=str(ROOT / "results/bench/teleop.json"))
     a = ap.parse_args()
 
@@ -377,6 +397,13 @@ def main() -> None:
                     log("set up; jog")
                     modes["jog"] = {"moves": [_logged(jog_move(page, probe, ax, mm)) for ax, mm in PATTERN]}
                     modes["jog"]["wall_s"] = round(time.monotonic() - t0, 1)
+                if "keys" in wanted:
+                    log("keys")
+                    t0 = time.monotonic()
+                    page.frame_locator('iframe[title="Keyboard and gamepad jog"]').locator("#box").click()
+                    time.sleep(0.5)
+                    modes["keys"] = {"moves": [_logged(keys_move(page, probe, ax, mm)) for ax, mm in PATTERN]}
+                    modes["keys"]["wall_s"] = round(time.monotonic() - t0, 1)
                 views = (("gizmo", None), ("gizmo_zoomed", a.zoom_distance))
                 for name, zoom in (v for v in views if v[0] in wanted):
                     if zoom is not None:

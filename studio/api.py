@@ -22,6 +22,7 @@ import hmac
 import json
 import math
 import time
+from pathlib import Path
 from typing import Annotated, Any, Literal
 from urllib.parse import parse_qs
 
@@ -35,9 +36,10 @@ from starlette.exceptions import HTTPException
 
 from policy.rollout import CONTROLLERS
 from studio.app import DEFAULT_LIMITS, MAX_TELEOP_SPEED, StudioApp
+from studio.ops_teleop import JOG_AXES, JOG_STEPS_MM
 from studio.errors import StudioError
 from studio.jobs import KINDS, STATES, rerun_job, resume_job, submit_job
-from studio.security import OriginPolicy
+from studio.security import SESSION_COOKIE, OriginPolicy
 
 MAX_BODY_BYTES = 1 << 20      # 1 MiB: the largest body is an object file (<= 200 kB of TOML)
 SIM_STALL_S = 5.0             # /api/health: no sim loop iteration for this long = stalled
@@ -92,7 +94,24 @@ class TargetReq(_Req):
 
 class TeleopSettingsReq(_Req):
     speed: Annotated[float | None, Field(gt=0.0, le=MAX_TELEOP_SPEED, allow_inf_nan=False)] = None
+    jog_step_mm: Annotated[float | None, Field(allow_inf_nan=False, description=f"one of {list(JOG_STEPS_MM)}: "
+                                               "the step of a jog that names none (mm; degrees for yaw)")] = None
     limits: dict[Literal["x", "y", "z", "yaw"], Annotated[list[Finite], Field(min_length=2, max_length=2)]] | None = None
+
+
+class JogReq(_Req):
+    """One jog step along a world axis from where the arm rests (the same command as the
+    Teleop panel's jog buttons and its keyboard / gamepad box)."""
+
+    axis: Literal[JOG_AXES]
+    direction: Literal[1, -1]
+    step_mm: Annotated[float | None, Field(allow_inf_nan=False, description=f"one of {list(JOG_STEPS_MM)} (mm; "
+                                           "degrees for yaw); null: the studio's jog step")] = None
+    speed: Annotated[float | None, Field(gt=0.0, le=MAX_TELEOP_SPEED, allow_inf_nan=False, description="m/s")] = None
+    source: Literal["jog", "keys", "gamepad"] = "jog"
+    client: Annotated[str | None, Field(pattern=r"^web-[0-9]{1,9}$", description=(
+        "the browser client whose keyboard / gamepad box sends this (it drives under that client's "
+        "control lease); null: the API"))] = None
 
 
 class RecordReq(_Req):
@@ -189,8 +208,10 @@ class Gate:
     (`studio.security.OriginPolicy`), the token, and the body size limit (the
     Content-Length is checked before anything is read, a streamed body as it arrives)."""
 
-    def __init__(self, app, policy: OriginPolicy | None, token: str | None, max_body: int = MAX_BODY_BYTES):
+    def __init__(self, app, policy: OriginPolicy | None, token: str | None, max_body: int = MAX_BODY_BYTES,
+                 session_ok=None):
         self.app, self.policy, self.token, self.max_body = app, policy, token, max_body
+        self.session_ok = session_ok
 
     async def _refuse(self, scope, receive, send, status: int, detail: str) -> None:
         await JSONResponse({"detail": detail}, status_code=status)(scope, receive, send)
@@ -210,7 +231,7 @@ class Gate:
             else:
                 q = parse_qs(scope.get("query_string", b"").decode("latin-1"))
                 given = (q.get("token") or [""])[0]
-            if not hmac.compare_digest(given.encode(), self.token.encode()):
+            if not hmac.compare_digest(given.encode(), self.token.encode()) and not self._session(headers):
                 return await self._refuse(scope, receive, send, 401,
                                           "token required: Authorization: Bearer TOKEN (printed at start)")
         cl = headers.get("content-length")
@@ -230,21 +251,37 @@ class Gate:
         await self.app(scope, limited, send)
 
 
+    def _session(self, headers: Headers) -> bool:
+        """A session cookie of the page's token gate (`studio.auth_proxy`): the page's own
+        keyboard box (an iframe on this port) is let in by the session its page came with.
+        Cookies name a host, not a port, and SameSite=Strict keeps them off other sites'
+        requests."""
+        if self.session_ok is None:
+            return False
+        for part in (headers.get("cookie") or "").split(";"):
+            k, _, v = part.strip().partition("=")
+            if k == SESSION_COOKIE and v and self.session_ok(v):
+                return True
+        return False
+
+
 def _clip(x, n: int = 64):
     if isinstance(x, str) and len(x) > n:
         return x[:n] + "…"
     return x
 
 
-def create_api(app: StudioApp, token: str | None = None, policy: OriginPolicy | None = None) -> FastAPI:
+def create_api(app: StudioApp, token: str | None = None, policy: OriginPolicy | None = None,
+               session_ok=None) -> FastAPI:
     """The FastAPI app. token: required on every request (non-loopback binds); policy:
-    the Host / Origin rules (None: none, for in-process tests only)."""
+    the Host / Origin rules (None: none, for in-process tests only); session_ok(session id)
+    -> bool: the token gate's sessions, accepted in place of the token (token mode)."""
     api = FastAPI(title="EasyInsert Studio API", version="1.0",
                   description="REST-style automation of the studio: the same commands as the browser "
                               "panels. Poses: (x, y, z, psi) of the TCP, world frame, m / rad. State-changing "
                               "requests need Content-Type: application/json or an X-Studio-Client header.",
                   responses=errors(*((401,) if token else ()), 403, 413, 415, 503))
-    api.add_middleware(Gate, policy=policy, token=token)
+    api.add_middleware(Gate, policy=policy, token=token, session_ok=session_ok)
 
     @api.exception_handler(RequestValidationError)
     async def validation_error(request: Request, e: RequestValidationError):
@@ -265,7 +302,7 @@ def create_api(app: StudioApp, token: str | None = None, policy: OriginPolicy | 
         return _jsonable(app.call(op, "api", **kw))
 
     for router in (_basics(app, call), _scene(app, call), _goal_teleop(app, call), _recording(app, call),
-                   _jobs(app), _run(app, call), _datasets(app, call)):
+                   _jobs(app), _run(app, call), _datasets(app, call), _jog_page(policy)):
         api.include_router(router)
     return api
 
@@ -374,6 +411,13 @@ def _goal_teleop(app: StudioApp, call) -> APIRouter:
         """Drive the TCP towards (x, y, z, yaw) at bounded speed through IK."""
         return call("teleop_target", pose=[req.x, req.y, req.z, req.yaw], speed=req.speed)
 
+    @r.post("/api/teleop/jog", tags=["teleop"], responses=errors(400, 409, 422))
+    def teleop_jog(req: JogReq) -> dict:
+        """One jog step: `step_mm` mm along x, y or z (degrees about z for yaw) from the TCP
+        (or from the last target when the arm rests at it), clamped to the limits."""
+        return _jsonable(app.call("teleop_jog", req.client or "api", axis=req.axis, direction=req.direction,
+                                  step_mm=req.step_mm, speed=req.speed, source=req.source))
+
     @r.post("/api/teleop/stop", tags=["teleop"])
     def teleop_stop() -> dict:
         """Stop: hold the current pose (also stops a running insertion)."""
@@ -381,8 +425,38 @@ def _goal_teleop(app: StudioApp, call) -> APIRouter:
 
     @r.post("/api/teleop/settings", tags=["teleop"], responses=errors(400, 409, 422))
     def teleop_settings(req: TeleopSettingsReq) -> dict:
-        """Teleop speed (m/s) and workspace limits {x|y|z|yaw: [lo, hi]} (m / rad)."""
-        return call("teleop_settings", speed=req.speed, limits=req.limits)
+        """Teleop speed (m/s), workspace limits {x|y|z|yaw: [lo, hi]} (m / rad) and the jog step (mm)."""
+        return call("teleop_settings", speed=req.speed, limits=req.limits, jog_step_mm=req.jog_step_mm)
+
+    return r
+
+
+JOG_PAGE = Path(__file__).with_name("static") / "jog_keys.html"
+
+
+def frame_ancestors(policy: OriginPolicy | None) -> str:
+    """The CSP ``frame-ancestors`` source list of the studio's own page origins (any host
+    under a wildcard token-mode bind: the session cookie guards that case)."""
+    if policy is None:
+        return "'self'"
+    # (CSP sources cannot name an IPv6 address: a page opened as http://[::1]:PORT shows no box)
+    hosts = ["*"] if policy.hosts is None else sorted(h for h in policy.hosts if ":" not in h)
+    return " ".join(f"{scheme}://{h}:{p}" for p in sorted(policy.ports) for h in hosts for scheme in ("http", "https"))
+
+
+def _jog_page(policy: OriginPolicy | None) -> APIRouter:
+    r = APIRouter(tags=["teleop"])
+    html = JOG_PAGE.read_bytes()
+    csp = ("default-src 'none'; script-src 'unsafe-inline'; style-src 'unsafe-inline'; connect-src 'self'; "
+           f"frame-ancestors {frame_ancestors(policy)}")
+
+    @r.get("/teleop/keys", response_class=Response, responses={200: {"content": {"text/html": {}}}})
+    def jog_keys(client: Annotated[str | None, Query(pattern=r"^web-[0-9]{1,9}$")] = None) -> Response:
+        """The keyboard / gamepad jog box the Teleop panel shows as an iframe (`client`: that
+        browser client). Only the studio's own page may frame it (CSP frame-ancestors)."""
+        return Response(html, media_type="text/html; charset=utf-8",
+                        headers={"Content-Security-Policy": csp, "Cache-Control": "no-store",
+                                 "X-Content-Type-Options": "nosniff"})
 
     return r
 

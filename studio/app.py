@@ -36,7 +36,7 @@ from studio import ops_dataset, ops_record, ops_run, ops_scene, ops_teleop
 from studio.command import Command, CommandSpec, read_only
 from studio.errors import BadRequest, Conflict, NotFound, StudioError
 from studio.ops_scene import goal_dict
-from studio.ops_teleop import DEFAULT_LIMITS, MAX_TELEOP_SPEED
+from studio.ops_teleop import DEFAULT_JOG_STEP_MM, DEFAULT_LIMITS, MAX_TELEOP_SPEED
 from studio.store import Store
 
 __all__ = ["DEFAULT_LIMITS", "MAX_TELEOP_SPEED", "Command", "StudioApp", "StudioConfig", "goal_dict"]
@@ -93,6 +93,7 @@ class StudioApp:
         self._gizmo_cmd_at = 0.0                 # last gizmo-sourced target (monotonic s)
         self._gizmo_settled = True
         self.speed = 0.05                # teleop m/s
+        self.jog_step_mm = DEFAULT_JOG_STEP_MM   # a jog's step when it names none (mm, or degrees for yaw)
         self.limits = dict(DEFAULT_LIMITS)
         self.recorder = None             # data.collect.Collector | None
         self.rec: dict = {"active": False}
@@ -439,9 +440,8 @@ class StudioApp:
             "target": None if self.target is None else [round(float(x), 6) for x in self.target],
             "target_source": self.target_source,
             # where a jog step or a gizmo drag starts from (studio.ops_teleop.jog_base)
-            "jog_base": [round(float(x), 6) for x in ops_teleop.jog_base(
-                p, self.target if self.mode == "teleop" else None, wc.cfg.track_deadband_m, wc.cfg.max_push_m)],
-            "speed": self.speed, "limits": {k: list(v) for k, v in self.limits.items()},
+            "jog_base": [round(float(x), 6) for x in ops_teleop.app_jog_base(self)],
+            "jog_step_mm": self.jog_step_mm, "speed": self.speed, "limits": {k: list(v) for k, v in self.limits.items()},
             "goal": goal_dict(self.goal),
             "recording": dict(self.rec), "policy": dict(self.policy),
             "run": {k: v for k, v in self.run.items() if k != "ticks"} | {"n_ticks": len(self.run["ticks"])},

@@ -20,9 +20,8 @@ import threading
 import time
 from urllib.parse import parse_qs, urlencode, urlsplit, urlunsplit
 
-from studio.security import PROXY_HEADER
+from studio.security import PROXY_HEADER, SESSION_COOKIE
 
-SESSION_COOKIE = "studio_session"
 SESSION_TTL_S = 12 * 3600.0
 MAX_SESSIONS = 1000
 MAX_HEAD_BYTES = 64 * 1024

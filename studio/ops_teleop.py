@@ -19,6 +19,10 @@ from studio.validate import finite
 DEFAULT_LIMITS = {"x": (0.30, 0.78), "y": (-0.32, 0.32), "z": (0.0, 0.40),
                   "yaw": (-math.radians(150), math.radians(150))}
 MAX_TELEOP_SPEED = 0.15      # m/s, the Workcell's own cap
+#: Jog steps (mm for x, y, z; the same numbers in degrees for yaw), and the default.
+JOG_STEPS_MM = (0.5, 1.0, 5.0)
+DEFAULT_JOG_STEP_MM = 1.0
+JOG_AXES = ("x", "y", "z", "yaw")
 
 
 # How far past the servo's own tolerances (below) an arm still counts as resting at its target.
@@ -46,6 +50,13 @@ def jog_base(tcp, target, track_deadband_m: float, max_push_m: float) -> np.ndar
             and abs(math.remainder(d[3], 2 * math.pi)) <= REST_YAW_RAD):
         return t.copy()
     return tcp.copy()
+
+
+def app_jog_base(app) -> np.ndarray:
+    """`jog_base` of the studio's live state: the teleop target counts only in teleop mode."""
+    wc = app.wc
+    return jog_base(wc.tcp_pose(), app.target if app.mode == "teleop" else None,
+                    wc.cfg.track_deadband_m, wc.cfg.max_push_m)
 
 
 def clamp(limits: dict, pose: np.ndarray) -> tuple[np.ndarray, bool]:
@@ -82,6 +93,37 @@ def teleop_target(app, pose, speed: float | None = None, source: str = "api") ->
     return {"target": p.tolist(), "clamped": clamped, "speed": app.speed}
 
 
+def check_jog_step(value) -> float:
+    """A jog step (mm, or degrees for yaw) checked against JOG_STEPS_MM."""
+    v = finite(value, "step_mm")
+    for s in JOG_STEPS_MM:
+        if abs(v - s) < 1e-9:
+            return s
+    raise BadRequest(f"step_mm must be one of {', '.join(f'{s:g}' for s in JOG_STEPS_MM)} (mm, or degrees for yaw)")
+
+
+def teleop_jog(app, axis: str, direction: int, step_mm: float | None = None, speed: float | None = None,
+               source: str = "jog") -> dict:
+    """One jog step along a world axis (x, y, z: `step_mm` mm; yaw: `step_mm` degrees),
+    `direction` +1 or -1, from `jog_base` (the measured TCP, or the last target when the arm
+    rests at it); step_mm None: the studio's jog step, else it becomes the studio's step
+    (so the panel's dropdown shows what the keyboard box chose).
+    The jog buttons, the keyboard / gamepad page and ``POST /api/teleop/jog`` all come here."""
+    if axis not in JOG_AXES:
+        raise BadRequest(f"axis must be one of {', '.join(JOG_AXES)}, not {str(axis)[:16]!r}")
+    if direction not in (1, -1) or isinstance(direction, bool):
+        raise BadRequest("direction must be +1 or -1")
+    step = app.jog_step_mm if step_mm is None else check_jog_step(step_mm)
+    p = app_jog_base(app)
+    app.jog_step_mm = step
+    if axis == "yaw":
+        p[3] += direction * math.radians(step)
+    else:
+        p[JOG_AXES.index(axis)] += direction * step / 1000.0
+    out = teleop_target(app, p.tolist(), speed=speed, source=source)
+    return out | {"axis": axis, "direction": direction, "step_mm": step}
+
+
 def teleop_stop(app) -> dict:
     """Emergency stop (any client, any time): hold the measured pose, drop the target,
     abort a running insertion (it ends as 'aborted' on its next control tick)."""
@@ -94,7 +136,12 @@ def teleop_stop(app) -> dict:
     return {"tcp_pose": app.wc.tcp_pose().tolist()}
 
 
-def teleop_settings(app, speed: float | None = None, limits: dict | None = None) -> dict:
+def teleop_settings(app, speed: float | None = None, limits: dict | None = None,
+                    jog_step_mm: float | None = None) -> dict:
+    """speed m/s; limits {x|y|z|yaw: (lo, hi)} m / rad inside DEFAULT_LIMITS; jog_step_mm: the
+    step of a jog that names none (one of JOG_STEPS_MM)."""
+    if jog_step_mm is not None:
+        app.jog_step_mm = check_jog_step(jog_step_mm)
     if speed is not None:
         app.speed = finite(speed, "speed", 0.001, MAX_TELEOP_SPEED)
     if limits is not None:
@@ -113,7 +160,8 @@ def teleop_settings(app, speed: float | None = None, limits: dict | None = None)
                 raise BadRequest(f"limits.{k}: lo > hi")
             new[k] = (lo, hi)
         app.limits = new
-    return {"speed": app.speed, "limits": {k: list(v) for k, v in app.limits.items()}}
+    return {"speed": app.speed, "limits": {k: list(v) for k, v in app.limits.items()},
+            "jog_step_mm": app.jog_step_mm}
 
 
 def take_control(app, client: str) -> dict:
@@ -129,6 +177,7 @@ def release_control(app, client: str) -> dict:
 
 OPS = {
     "teleop_target": CommandSpec(teleop_target, what="move the arm"),
+    "teleop_jog": CommandSpec(teleop_jog, what="move the arm"),
     "teleop_stop": CommandSpec(teleop_stop, stop=True),
     "teleop_settings": CommandSpec(teleop_settings, what="change the teleop settings"),
     # The lease commands get the sender's client id as `client` (StudioApp._execute).

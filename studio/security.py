@@ -37,6 +37,7 @@ CLIENT_HEADER = "x-studio-client"      # scripts may send it instead of a JSON c
 # Sec-Fetch-* since 2020, Referer and Cookie on forms): a request with none is not a page's.
 BROWSER_MARKS = ("origin", "referer", "cookie", "sec-fetch-site", "sec-fetch-mode", "sec-fetch-dest")
 PROXY_HEADER = "x-studio-proxy"        # the token gate's secret for the inner viser port
+SESSION_COOKIE = "studio_session"      # the token gate's session (a random id, never the token)
 STATE_CHANGING = frozenset({"POST", "PUT", "PATCH", "DELETE"})
 
 

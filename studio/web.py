@@ -145,11 +145,12 @@ class WebView:
     """Owns the viser server; an app listener (hooks run on the sim thread)."""
 
     def __init__(self, app, host: str = "127.0.0.1", port: int = 8080, policy=None,
-                 proxy_secret: str | None = None, arm_meshes: bool = True):
+                 proxy_secret: str | None = None, arm_meshes: bool = True, api_port: int | None = None):
         """policy: the `studio.security.OriginPolicy` for the page and its websocket
         (default: loopback names on `port`); proxy_secret: in token mode, the header secret
         only the token gate in front of this (loopback) port knows; arm_meshes: draw the
-        Panda's meshes (False, or the package missing: the capsules)."""
+        Panda's meshes (False, or the package missing: the capsules); api_port: the REST
+        API's port, whose keyboard / gamepad box the Teleop panel shows (None: no box)."""
         import viser
         from viser import _messages
 
@@ -157,6 +158,7 @@ class WebView:
         from studio.security import OriginPolicy, websocket_guard
 
         self.app = app
+        self.api_port = api_port
         fix_malloc_thresholds()     # a reconnecting client must not grow the RSS (studio.malloc)
         install_memory_dump()       # only with $STUDIO_MEMORY_DUMP set (a debugging aid)
         policy = policy or OriginPolicy.for_bind(host, [port], token_mode=False)
@@ -188,6 +190,7 @@ class WebView:
             self._build_arm()
         self._build_overlays()
         self._build_gui()
+        self.server.on_client_connect(self.panels["teleop"].add_keys_box)
         app.add_listener(self)
         self._ui_stop = threading.Event()
         self._ui = threading.Thread(target=self._ui_loop, name="studio-ui", daemon=True)

@@ -118,6 +118,34 @@ def test_teleop(api):
     bad(api.post("/api/teleop/target", content=nan, headers={"content-type": "application/json"}), 422)
     inf = json.dumps({**tgt, "z": 1e400}).encode()
     bad(api.post("/api/teleop/target", content=inf, headers={"content-type": "application/json"}), 422)
+    # a jog: one step from where the arm rests (the jog buttons' and the keyboard box's command)
+    rest = api.post("/api/teleop/target", json={**tgt, "z": p[2]}).json()["target"]
+    base = None
+    for _ in range(100):          # resting at its target: the jog base is that target
+        base = api.get("/api/state").json()["jog_base"]
+        if base == pytest.approx(rest, abs=1e-6):
+            break
+        time.sleep(0.2)
+    assert base == pytest.approx(rest, abs=1e-6), "the arm did not come to rest at its target"
+    j = api.post("/api/teleop/jog", json={"axis": "y", "direction": -1, "step_mm": 0.5}).json()
+    assert j["target"] == pytest.approx([base[0], base[1] - 0.0005, *base[2:]], abs=1e-9)
+    assert j["step_mm"] == 0.5 and api.get("/api/state").json()["jog_step_mm"] == 0.5
+    assert api.post("/api/teleop/settings", json={"jog_step_mm": 5}).json()["jog_step_mm"] == 5.0
+    bad(api.post("/api/teleop/settings", json={"jog_step_mm": 2}), 400)
+    assert "step_mm must be one of 0.5, 1, 5" in bad(api.post("/api/teleop/jog", json={
+        "axis": "x", "direction": 1, "step_mm": 3}), 400)
+    bad(api.post("/api/teleop/jog", json={"axis": "w", "direction": 1}), 422)
+    bad(api.post("/api/teleop/jog", json={"axis": "x", "direction": 0}), 422)
+    bad(api.post("/api/teleop/jog", json={"axis": "x", "direction": 1, "client": "api; x"}), 422)
+    api.post("/api/teleop/stop")
+    # the keyboard box's page: only the studio's own pages may frame it
+    r = api.get("/teleop/keys", params={"client": "web-3"})
+    assert r.status_code == 200 and r.headers["content-type"].startswith("text/html")
+    assert "/api/teleop/jog" in r.text
+    anc = r.headers["content-security-policy"].split("frame-ancestors", 1)[1]
+    assert f"http://127.0.0.1:{api.base_url.port}" in anc and "evil" not in anc and "*" not in anc
+    bad(api.get("/teleop/keys", params={"client": "<script>"}), 422)
+    assert api.get("/teleop/keys", headers={"Sec-Fetch-Site": "cross-site"}).status_code == 403
 
 
 def test_recording(api):
@@ -359,6 +387,13 @@ def test_token_required_off_loopback(tmp_path):
             assert "<html" in c.get("/", headers={"Cookie": f"studio_session={sid}"}).text.lower()
             assert c.get("/", headers={"Cookie": "studio_token=s3cret-token"}).status_code == 401
             assert c.get("/", headers={"Cookie": "studio_session=made-up"}).status_code == 401
+        # the page's session also opens the API (its keyboard box is an iframe on the API port)
+        with httpx.Client(base_url=s.api, timeout=10) as c:
+            assert c.get("/api/health", headers={"Cookie": f"studio_session={sid}"}).status_code == 200
+            assert c.get("/api/health", headers={"Cookie": "studio_session=made-up"}).status_code == 401
+            keys = c.get("/teleop/keys", headers={"Cookie": f"studio_session={sid}"})
+            assert keys.status_code == 200
+            assert f"http://*:{s.port}" in keys.headers["content-security-policy"]
 
         async def ws(port, cookie, extra=None):
             hdr = {"Cookie": f"studio_session={cookie}", **(extra or {})}

@@ -230,12 +230,27 @@ def test_a_closed_pattern_of_jog_steps_closes(app):
     s = _rest(app)
     start = s["target"]
     assert s["jog_base"] == pytest.approx(start)        # resting at its target: the base is the target
-    for axis, sign in ((0, 1), (1, 1), (0, -1), (1, -1)):
-        p = list(_rest(app)["jog_base"])
-        p[axis] += sign * 0.001
-        app.call("teleop_target", "web-9", pose=p, source="jog")
+    for axis, sign in (("x", 1), ("y", 1), ("x", -1), ("y", -1)):
+        base = _rest(app)["jog_base"]
+        r = app.call("teleop_jog", "web-9", axis=axis, direction=sign, step_mm=1.0)
+        want = list(base)
+        want["xy".index(axis)] += sign * 0.001
+        assert r["target"] == pytest.approx(want, abs=1e-9) and r["step_mm"] == 1.0
     s = _rest(app)
     assert s["target"] == pytest.approx(start, abs=1e-9)
+    # yaw steps in degrees; a step named once becomes the studio's step
+    app.call("teleop_jog", "web-9", axis="yaw", direction=-1, step_mm=5)
+    assert app.snapshot()["jog_step_mm"] == 5.0
+    _rest(app)
+    r = app.call("teleop_jog", "web-9", axis="z", direction=1)
+    assert r["step_mm"] == 5.0 and r["target"][3] == pytest.approx(start[3] - math.radians(5), abs=1e-9)
+    for bad in ({"axis": "w", "direction": 1}, {"axis": "x", "direction": 2}, {"axis": "x", "direction": True},
+                {"axis": "x", "direction": 1, "step_mm": 2.0}, {"axis": "x", "direction": 1, "step_mm": float("nan")}):
+        with pytest.raises(BadRequest):
+            app.call("teleop_jog", "web-9", **bad)
+    with pytest.raises(Conflict):           # another client drives
+        app.call("teleop_jog", "web-8", axis="x", direction=1)
+    _rest(app)
     # an arm still on its way (or held off) is jogged from where it is, never from a far target
     far = [0.60, 0.03, 0.22, 0.1]
     assert jog_base(s["tcp_pose"], far, 0.0015, 0.003) == pytest.approx(s["tcp_pose"])

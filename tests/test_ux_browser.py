@@ -11,7 +11,8 @@ the page's server-side handles (the gizmo) next to what the browser shows:
 - only the placed distractors are drawn and the slider shows their count; the gizmo is out
   of the way of the sample ghosts during a run; the arm is drawn with the Panda's meshes;
   the Run panel's five plots fit a 1440 x 900 screen without scrolling;
-  fine-tune and train show their output names and the loaded policy.
+  fine-tune and train show their output names and the loaded policy;
+- the keyboard box jogs the arm by the step, as this browser client, and a gamepad does too.
 """
 from __future__ import annotations
 
@@ -46,7 +47,7 @@ class InProcessStudio:
         # the insertions use the oracle controller (fast; no policy needed)
         self.app = StudioApp(StudioConfig(object="rectangle", data_dir=str(tmp / "data"))).start()
         policy = OriginPolicy.for_bind("127.0.0.1", [self.port, self.api_port], token_mode=False)
-        self.view = WebView(self.app, host="127.0.0.1", port=self.port, policy=policy)
+        self.view = WebView(self.app, host="127.0.0.1", port=self.port, policy=policy, api_port=self.api_port)
         cfg = uvicorn.Config(create_api(self.app, policy=policy), host="127.0.0.1", port=self.api_port,
                              log_level="warning", access_log=False)
         self.http = uvicorn.Server(cfg)
@@ -210,6 +211,73 @@ def _drag_z_arrow_up(page, api, studio, tcp0, out_m: float) -> tuple[float, floa
     assert step is not None, f"three 10-pixel drags on the gizmo's z arrow ({out_m * 1000:.0f} mm out) commanded nothing"
     time.sleep(1.0)
     return step, step_mm()
+
+
+KEYS_BOX = 'iframe[title="Keyboard and gamepad jog"]'
+
+
+def _rest_at(api, pose) -> list[float]:
+    """Send the arm to `pose` and wait until it rests there; the jog base (= pose) then."""
+    api.post("/api/teleop/target", json=dict(zip(("x", "y", "z", "yaw"), pose)))
+    return until(lambda: (s := api.get("/api/state").json())["jog_base"] == pytest.approx(s["target"], abs=1e-6)
+                 and np.allclose(s["tcp_pose"][:3], pose[:3], atol=0.002) and s["jog_base"], 40)
+
+
+def _target_after(api, before, source: str) -> list[float]:
+    return until(lambda: (s := api.get("/api/state").json())["target_source"] == source
+                 and s["target"] != before and s["target"], 30)
+
+
+def test_keyboard_jog_moves_the_arm_by_the_step_as_this_browser_client(page, api, studio):
+    """The Teleop panel's keyboard box, an iframe of the API port's /teleop/keys: W jogs x+ by
+    the studio's step from where the arm rests, 3 then R jogs z+ by 5 mm, Q turns yaw+ by 5°
+    (the dropdown then shows 5), all under this browser client's own control lease; while
+    another client drives the box shows the refusal; a gamepad's d-pad (the Gamepad API,
+    stubbed in the page) jogs x− once per press; Escape stops."""
+    tab(page, "Teleop")
+    api.post("/api/control/release")
+    api.post("/api/teleop/settings", json={"jog_step_mm": 1.0})
+    web = next(iter(studio.view.server.get_clients()))
+    base = _rest_at(api, [0.55, 0.02, 0.15, 0.0])
+    box = page.frame_locator(KEYS_BOX).locator("#box")
+    box.click()
+    until(lambda: "Keys jog the arm" in box.inner_text(), 30)
+
+    box.press("w")
+    t = _target_after(api, base, "keys")
+    assert t == pytest.approx([base[0] + 0.001, *base[1:]], abs=2e-6)
+    assert api.get("/api/state").json()["driver"] == f"web-{web}"        # this client drives, not "api"
+    base = _rest_at(api, t)
+    box.press("3")
+    box.press("r")
+    t = _target_after(api, base, "keys")
+    assert t == pytest.approx([base[0], base[1], base[2] + 0.005, base[3]], abs=2e-6)
+    base = _rest_at(api, t)
+    box.press("q")
+    t = _target_after(api, base, "keys")
+    assert t == pytest.approx([*base[:3], base[3] + np.radians(5.0)], abs=2e-6)
+    until(lambda: page.get_by_label("Step (mm / °)", exact=True).input_value() == "5", 20)
+
+    # another client drives: the box's jog is refused, in words, and nothing moves
+    base = _rest_at(api, t)
+    api.post("/api/control/take")
+    box.press("w")
+    until(lambda: "is driving" in page.frame_locator(KEYS_BOX).locator("#last").inner_text(), 20)
+    assert api.get("/api/state").json()["target"] == pytest.approx(base, abs=1e-9)
+    api.post("/api/control/release")
+
+    # a gamepad: the d-pad's down button (13) pressed for one poll of the Gamepad API
+    frame = next(f for f in page.frames if "/teleop/keys" in f.url)
+    frame.evaluate("""() => { let n = 0; const pad = pressed => ({ id: "test pad", axes: [0, 0, 0, 0],
+        buttons: Array.from({ length: 17 }, (_, i) => ({ pressed: pressed && i === 13, value: 0 })) });
+        navigator.getGamepads = () => [pad(n++ === 0)]; }""")
+    t = _target_after(api, base, "gamepad")
+    assert t == pytest.approx([base[0] - 0.005, *base[1:]], abs=2e-6)
+    time.sleep(1.0)
+    assert api.get("/api/state").json()["target"] == pytest.approx(t, abs=1e-9)     # one press, one step
+    box.press("Escape")
+    until(lambda: api.get("/api/state").json()["target"] is None, 20)
+    api.post("/api/teleop/settings", json={"jog_step_mm": 1.0})
 
 
 def test_close_up_view_centres_the_gizmo_and_a_drag_there_moves_the_arm(page, api, studio):

@@ -70,6 +70,12 @@ def main() -> int:
                 c.post("/api/teleop/target", json={"x": p0[0] + 0.02, "y": p0[1] - 0.02, "z": p0[2] - 0.03,
                                                     "yaw": p0[3] + 0.3, "speed": 0.1})
                 time.sleep(2)
+                # one keyboard jog, so the key box shows itself in use (focused, its last jog)
+                pg.get_by_role("tab", name="Teleop", exact=True).click()
+                box = pg.frame_locator('iframe[title="Keyboard and gamepad jog"]').locator("#box")
+                box.click()
+                box.press("w")
+                time.sleep(2)
                 shot("Teleop", "teleop")
             if only & {"goal", "record", "dataset"}:
                 pg.get_by_role("tab", name="Goal", exact=True).click()

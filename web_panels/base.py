@@ -32,7 +32,7 @@ def pose_md(p) -> str:
 
 #: What each command does, in the words a refusal's title uses ("Cannot change the scene").
 ACTIONS = {"scene": "change the scene", "reset": "reset the arm", "distractors": "place the distractors",
-           "goal": "register the goal", "teleop_target": "move the arm", "teleop_stop": "stop",
+           "goal": "register the goal", "teleop_target": "move the arm", "teleop_jog": "jog the arm", "teleop_stop": "stop",
            "teleop_settings": "change the teleop settings", "rec_start": "start recording",
            "rec_stop": "stop recording", "insert": "start the insertion", "run_stop": "stop the insertion",
            "load_policy": "load the policy", "take_control": "take control",

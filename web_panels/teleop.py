@@ -1,5 +1,5 @@
-"""Teleop panel: the drag gizmo (x, y, z, yaw through IK), typed targets, jog buttons, speed,
-limits, stop.
+"""Teleop panel: the drag gizmo (x, y, z, yaw through IK), typed targets, jog buttons, a
+keyboard / gamepad jog box, speed, limits, stop.
 
 The gizmo in the 3-D view sits at the measured TCP (plug tip): the studio snaps it there
 whenever the arm moves by other means (typed target, "Move above the goal", a run, a
@@ -7,17 +7,25 @@ reset). A drag commands the TCP *as it was when grabbed* plus the drag's displac
 (re-anchored on grab), so a gizmo that was left somewhere else never makes the arm jump.
 The sim follows at the set speed (bounded by the Workcell's 0.15 m/s) and clamps the target
 to the workspace limits. One client drives at a time; STOP is accepted from every client.
+
+viser's page gives Python no key events, so the keyboard (and the browser's Gamepad API) is
+caught by a small page of the studio's own API port (``/teleop/keys``) shown here as an
+iframe, one per browser client (a client element inside the shared folder) so that its jogs
+carry that client's id and drive under its control lease. Buttons, keys and pad all send the
+one `teleop_jog` command; the step (0.5 / 1 / 5 mm or °) is the studio's, shared by all.
 """
 from __future__ import annotations
 
+import html
 import math
 
 import numpy as np
 
+from studio.ops_teleop import JOG_STEPS_MM
 from web_panels.base import Panel, pose_md
 
-#: Jog steps (mm; yaw steps in degrees are the same numbers).
-JOG_STEPS_MM = (0.5, 1.0, 5.0)
+#: The keyboard box's height in the panel (px): its three lines of help.
+KEYS_BOX_PX = 78
 #: "View the gripper up close": the camera this far from the TCP (m). The page's wheel zoom
 #: dollies toward the camera's orbit target, so with the target on the TCP the gizmo stays at
 #: the centre of the view however far one zooms (with the default target, the workspace
@@ -50,7 +58,8 @@ class TeleopPanel(Panel):
     def build(self) -> None:
         g = self.gui
         g.add_markdown("Drag the gizmo on the gripper: arrows / planes move x, y, z; the ring turns yaw "
-                       "(tilts are ignored). Or jog in small steps below. Targets are clamped to the workspace.")
+                       "(tilts are ignored). Or jog in small steps below, by button, key or gamepad. "
+                       "Targets are clamped to the workspace.")
         self.speed = g.add_slider("Speed (mm/s)", min=5, max=150, step=5, initial_value=50)
         self.stop = g.add_button("STOP (any client, any time)", color="red")
         with g.add_folder("Jog (steps from where the arm rests)", expand_by_default=True):
@@ -60,6 +69,10 @@ class TeleopPanel(Panel):
                 grp = g.add_button_group("", row)
                 grp.on_click(lambda ev: self.jog(ev, ev.target.value))
                 self.jog_buttons[row] = grp
+        # Filled per browser client on connect (add_keys_box); none without an API port.
+        self.keys_folder = None
+        if getattr(self.ctx.view, "api_port", None):
+            self.keys_folder = g.add_folder("Keyboard / gamepad jog", expand_by_default=True)
         with g.add_folder("Typed target (shows the TCP until you edit it)", expand_by_default=False):
             self.tx = g.add_number("x (mm)", 550.0, step=0.5)
             self.ty = g.add_number("y (mm)", 0.0, step=0.5)
@@ -93,6 +106,12 @@ class TeleopPanel(Panel):
         def _(ev):
             self.view_close_up(ev.client)
 
+        @self.step.on_update
+        def _(ev):
+            if ev.client_id is None:      # our own sync from the server state
+                return
+            self.ctx.run(ev, "teleop_settings", jog_step_mm=float(self.step.value))
+
         @self.speed.on_update
         def _(ev):
             if ev.client_id is None:      # our own sync from the server state, not a user
@@ -120,16 +139,17 @@ class TeleopPanel(Panel):
             self._typed_dirty = True
 
     def jog(self, event, label: str) -> None:
-        """One step of the chosen size (mm, or degrees for yaw) from the measured TCP, or from
-        the last target when the arm rests at it (the snapshot's ``jog_base``)."""
-        step = float(self.step.value)
-        axis, sign = label[:-1], (1.0 if label.endswith("+") else -1.0)
-        p = list(self.ctx.app.snapshot()["jog_base"])
-        if axis == "yaw":
-            p[3] += sign * math.radians(step)
-        else:
-            p["xyz".index(axis)] += sign * step / 1000.0
-        self.send_target(event, p, source="jog")
+        """A jog button ("x+", "yaw−"): one step of the studio's jog step (the dropdown) from
+        the measured TCP, or from the last target when the arm rests at it (`teleop_jog`)."""
+        self.ctx.run(event, "teleop_jog", axis=label[:-1], direction=1 if label.endswith("+") else -1,
+                     step_mm=float(self.step.value), speed=float(self.speed.value) / 1000)
+
+    def add_keys_box(self, client) -> None:
+        """This browser client's keyboard / gamepad box, in the shared folder."""
+        if self.keys_folder is None:
+            return
+        with self.keys_folder:
+            client.gui.add_html(keys_iframe(self.ctx.view.api_port, f"web-{client.client_id}"))
 
     def send_target(self, event, pose, source: str = "panel") -> None:
         """A teleop target from this client. A gizmo event (it carries a drag `phase`) is
@@ -145,6 +165,9 @@ class TeleopPanel(Panel):
         v = int(round(snap["speed"] * 1000 / 5.0) * 5)       # the API may have changed it
         if v != int(self.speed.value) and 5 <= v <= 150:
             self.speed.value = v
+        step = f"{snap['jog_step_mm']:g}"                   # the keyboard box may have changed it
+        if step != self.step.value:
+            self.step.value = step
         p = snap["tcp_pose"]
         # The typed fields take the TCP once the arm has come to rest after a move (never while
         # it moves, never over what the user typed): a push racing a person's typing would
@@ -166,3 +189,16 @@ class TeleopPanel(Panel):
               f"limits x {lim['x'][0]*1000:.0f}…{lim['x'][1]*1000:.0f}, y {lim['y'][0]*1000:.0f}…{lim['y'][1]*1000:.0f}, "
               f"z {lim['z'][0]*1000:.0f}…{lim['z'][1]*1000:.0f} mm, yaw ±{math.degrees(lim['yaw'][1]):.0f}°")
         self.set_if_changed(self.info, "content", md)
+
+
+def keys_iframe(api_port: int, client: str, height_px: int = KEYS_BOX_PX) -> str:
+    """HTML for the keyboard / gamepad box of browser client `client` ("web-N"): an iframe of
+    ``/teleop/keys`` on the API port of the host the browser reached the page by. The
+    server cannot know that name (an address, a DNS name, a tunnel's), so the frame starts as
+    a ``srcdoc`` document, which shares the page's origin, reads the page's host and moves
+    itself on to the API port."""
+    hop = ("<script>location.replace(parent.location.protocol + '//' + parent.location.hostname + "
+           f"':{int(api_port)}/teleop/keys?client={client}')</script>")
+    return (f'<iframe title="Keyboard and gamepad jog" allow="gamepad" '
+            f'style="width:100%;height:{height_px}px;border:0;display:block" '
+            f'srcdoc="{html.escape(hop, quote=True)}"></iframe>')

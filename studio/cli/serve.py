@@ -151,19 +151,21 @@ def cmd_serve(a) -> int:
 
         try:
             if token is None:
-                view = WebView(app, host=a.host, port=a.port, policy=policy)
+                view = WebView(app, host=a.host, port=a.port, policy=policy, api_port=a.api_port)
             else:
                 from studio.auth_proxy import TokenProxy
 
                 inner, secret = _free_port(), secrets.token_urlsafe(24)
-                view = WebView(app, host="127.0.0.1", port=inner, policy=policy, proxy_secret=secret)
+                view = WebView(app, host="127.0.0.1", port=inner, policy=policy, proxy_secret=secret,
+                               api_port=a.api_port)
                 proxy = TokenProxy(a.host, a.port, inner, token, secret).start()
         except (OSError, RuntimeError) as e:
             if view is not None:
                 view.stop()
             app.stop()
             _die(f"cannot serve the page on {a.host}:{a.port}: {e}")
-    api = create_api(app, token=token, policy=policy)
+    # the page's keyboard box (an iframe on the API port) comes with the page's session cookie
+    api = create_api(app, token=token, policy=policy, session_ok=None if proxy is None else proxy.session_ok)
     shown = a.host if a.host not in ("0.0.0.0", "::") else socket.gethostname()
     q = f"?token={token}" if token else ""
     if view is not None:
