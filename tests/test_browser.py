@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from tools.studio_server import StudioServer, launch_chromium, tiny_checkpoint, until
+from tools.studio_server import StudioServer, draw_3d_view, launch_chromium, tiny_checkpoint, until
 
 pytest.importorskip("playwright.sync_api")
 if not Path("/usr/bin/chromium").exists():
@@ -37,6 +37,7 @@ def page(server):
         b = launch_chromium(p)
         pg = b.new_page(viewport={"width": 1000, "height": 700})
         pg.goto(server.page)
+        assert draw_3d_view(pg, False)      # these tests read panels, images and plots, not the 3-D view
         yield pg
         b.close()
 

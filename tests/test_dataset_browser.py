@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tools.studio_server import StudioServer, launch_chromium, until
+from tools.studio_server import StudioServer, draw_3d_view, launch_chromium, until
 
 pytest.importorskip("playwright.sync_api")
 if not Path("/usr/bin/chromium").exists():
@@ -125,10 +125,11 @@ def page(seeded):
 
     with sync_playwright() as p:
         b = launch_chromium(p)
-        pg = b.new_page(viewport={"width": 1100, "height": 800})   # less software raster work than 1440 x 900
+        pg = b.new_page(viewport={"width": 1100, "height": 800})
         pg.set_default_timeout(60_000)
         pg.goto(seeded[0].page)
         pg.get_by_role("tab", name="Dataset", exact=True).wait_for(timeout=60_000)
+        assert draw_3d_view(pg, False)      # these tests never look at the 3-D view
         yield pg
         b.close()
 

@@ -25,7 +25,7 @@ import numpy as np
 import pytest
 
 from tools.page_gizmo import drag, project, wait_frames
-from tools.studio_server import dismiss_webgl_notice, free_port, launch_chromium
+from tools.studio_server import dismiss_webgl_notice, draw_3d_view, free_port, launch_chromium
 
 pytest.importorskip("playwright.sync_api")
 if not Path("/usr/bin/chromium").exists():
@@ -109,8 +109,18 @@ def page(studio):
         pg.get_by_role("tab", name="Goal", exact=True).wait_for(timeout=120_000)
         time.sleep(2)
         dismiss_webgl_notice(pg)
+        assert draw_3d_view(pg, False)      # only the gizmo tests look at it (fixture `drawn`)
         yield pg
         b.close()
+
+
+@pytest.fixture
+def drawn(page):
+    """The page's 3-D view drawn at its size for one test (the gizmo's presses hit-test it)."""
+    draw_3d_view(page, True)
+    wait_frames(page)
+    yield page
+    draw_3d_view(page, False)
 
 
 def tab(page, name: str) -> None:
@@ -164,7 +174,7 @@ def _project(studio, p_world) -> tuple[float, float]:
     return project(cam, studio._canvas_box, p_world)
 
 
-def test_gizmo_on_the_tcp_after_a_typed_move_and_a_small_drag_moves_a_little(page, api, studio):
+def test_gizmo_on_the_tcp_after_a_typed_move_and_a_small_drag_moves_a_little(drawn, page, api, studio):
     tab(page, "Teleop")
     page.get_by_text("Typed target (shows the TCP until you edit it)").click()
     for label, v in (("x (mm)", 560), ("y (mm)", -60), ("z (mm)", 160)):
@@ -235,10 +245,11 @@ def test_keyboard_jog_moves_the_arm_by_the_step_as_this_browser_client(page, api
     another client drives the box shows the refusal; a gamepad's d-pad (the Gamepad API,
     stubbed in the page) jogs x− once per press; Escape stops."""
     tab(page, "Teleop")
-    api.post("/api/control/release")
+    api.post("/api/control/take")        # the page may hold the lease from an earlier test's drag
     api.post("/api/teleop/settings", json={"jog_step_mm": 1.0})
     web = next(iter(studio.view.server.get_clients()))
     base = _rest_at(api, [0.55, 0.02, 0.15, 0.0])
+    api.post("/api/control/release")
     box = page.frame_locator(KEYS_BOX).locator("#box")
     box.click()
     until(lambda: "Keys jog the arm" in box.inner_text(), 30)
@@ -259,8 +270,8 @@ def test_keyboard_jog_moves_the_arm_by_the_step_as_this_browser_client(page, api
     until(lambda: page.get_by_label("Step (mm / °)", exact=True).input_value() == "5", 20)
 
     # another client drives: the box's jog is refused, in words, and nothing moves
-    base = _rest_at(api, t)
     api.post("/api/control/take")
+    base = _rest_at(api, t)
     box.press("w")
     until(lambda: "is driving" in page.frame_locator(KEYS_BOX).locator("#last").inner_text(), 20)
     assert api.get("/api/state").json()["target"] == pytest.approx(base, abs=1e-9)
@@ -280,7 +291,7 @@ def test_keyboard_jog_moves_the_arm_by_the_step_as_this_browser_client(page, api
     api.post("/api/teleop/settings", json={"jog_step_mm": 1.0})
 
 
-def test_close_up_view_centres_the_gizmo_and_a_drag_there_moves_the_arm(page, api, studio):
+def test_close_up_view_centres_the_gizmo_and_a_drag_there_moves_the_arm(drawn, page, api, studio):
     """*View the gripper up close* puts this client's orbit target on the measured TCP at
     0.3 m, along the view it had: the gizmo is then at the centre of the 3-D view, not under
     a panel (the wheel zooms toward that target), and its arrow drags there."""

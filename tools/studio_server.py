@@ -155,3 +155,23 @@ def dismiss_webgl_notice(page) -> None:
     page.evaluate("""() => { for (const e of document.querySelectorAll('div')) {
         if (e.textContent.startsWith('Software WebGL') && e.querySelector('button')) {
             e.querySelector('button').click(); return; } } }""")
+
+
+def draw_3d_view(page, on: bool) -> bool:
+    """Draw the page's 3-D view at its size (`on`) or shrink it to 2 × 2 px (the panels,
+    which float above it, stay where they are). For browser tests that never look at the
+    3-D view: software WebGL draws the full view at about one frame a second here, and every
+    Playwright action waits for animation frames (a tab click: 8.9 s drawn, 1.4 s shrunk,
+    `bench/bench_page_actions.py`). Waits for the view to exist."""
+    page.locator('canvas[data-engine^="three"]').wait_for(state="attached", timeout=120_000)
+    return page.evaluate("""(on) => {
+        const c = document.querySelector('canvas[data-engine^="three"]');
+        if (!c) return false;
+        if (!document.getElementById('studio-test-no3d')) {
+            const st = document.createElement('style');
+            st.id = 'studio-test-no3d';
+            st.textContent = '[data-studio-no3d] { width: 2px !important; height: 2px !important; }';
+            document.head.appendChild(st);
+        }
+        if (on) delete c.parentElement.dataset.studioNo3d; else c.parentElement.dataset.studioNo3d = '1';
+        return true; }""", on)
