@@ -1,10 +1,11 @@
 """Soak (issue 17): one `studio serve` with the page open in Chromium, three API pollers
 (health, state, telemetry and teleop targets), a websocket client that stays connected and
-one that reconnects every 2 s, for $STUDIO_SOAK_MINUTES minutes (default 3 so that the
-whole suite stays under CI's 30 minutes: with 10 it took 30 min 43 s here, and CI took
-32 min 40 s with 6; the issue's 10-minute form is STUDIO_SOAK_MINUTES=10, and passed once; `bench/bench_soak.py` runs the
-30-minute one and prints the same figures). The server must not grow, leak threads or file descriptors, answer with
-an error, or fall behind real time."""
+one that reconnects every 2 s, for $STUDIO_SOAK_MINUTES minutes (default 10, the issue's
+CI-size form; it fits CI's 30 minutes since the other browser tests shrink the page's 3-D
+view, docs/STUDIO.md "Browser tests": before, with 10 the suite took 30 min 43 s here, and
+the default was 3). `bench/bench_soak.py` runs the 30-minute one and prints the same figures.
+The server must not grow, leak threads or file descriptors, answer with an error, or fall
+behind real time."""
 from __future__ import annotations
 
 import json
@@ -18,7 +19,7 @@ from bench.bench_soak import soak
 if not Path("/usr/bin/chromium").exists():
     pytest.skip("no /usr/bin/chromium", allow_module_level=True)
 
-MINUTES = float(os.environ.get("STUDIO_SOAK_MINUTES", "3"))
+MINUTES = float(os.environ.get("STUDIO_SOAK_MINUTES", "10"))
 
 
 def test_soak_of_five_clients_and_the_page():
