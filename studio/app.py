@@ -160,6 +160,23 @@ class StudioApp:
         the sim thread and gets on_workcell for the current Workcell first."""
         self.call("attach", listener=listener)
 
+    def remove_listener(self, listener) -> None:
+        """Detach `listener`: on the sim thread while it runs, so no hook of it runs after
+        this returns."""
+        if self._thread.is_alive():
+            try:
+                self.call("detach", listener=listener, timeout=5.0)
+                return
+            except StudioError:      # the sim thread is busy or ending: no hook will run long
+                pass
+        if listener in self.listeners:
+            self.listeners.remove(listener)
+
+    def _op_detach(self, listener) -> dict:   # the `detach` command (remove_listener)
+        if listener in self.listeners:
+            self.listeners.remove(listener)
+        return {}
+
     def _op_attach(self, listener) -> dict:   # the `attach` command (add_listener)
         self.listeners.append(listener)
         self._notify(listener, "on_workcell", self.wc)
@@ -456,6 +473,7 @@ class StudioApp:
     def _register_ops(self) -> None:
         self._ops["state"] = read_only(StudioApp.snapshot)
         self._ops["attach"] = read_only(StudioApp._op_attach)
+        self._ops["detach"] = read_only(StudioApp._op_detach)
         for mod in OP_MODULES:
             for name, spec in mod.OPS.items():
                 if name in self._ops:

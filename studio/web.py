@@ -425,5 +425,9 @@ class WebView:
             self.status_md.content = md
 
     def stop(self) -> None:
+        """Stop updating, then stop the server: a panel refresh or a sim hook that ran after
+        the server had stopped queued messages it would never send (viser warns)."""
         self._ui_stop.set()
+        self.app.remove_listener(self)
+        self._ui.join(5.0)
         self.server.stop()
