@@ -1,7 +1,8 @@
 """Hostile input and cross-site control against a real `studio serve` (page + API on
 loopback): another site's page, DNS rebinding, body-less cross-site POSTs, huge bodies,
 huge integers, unbounded unknown keys, names with a trailing newline (docs/SECURITY.md).
-Token mode (session cookie, the inner viser port) is in tests/test_api.py."""
+Token mode (session cookie, the inner viser port) is in tests/test_api.py; the keyboard box in
+token mode, and framed by another page, is here."""
 from __future__ import annotations
 
 import asyncio
@@ -158,3 +159,71 @@ def test_names_with_a_trailing_newline_are_refused(server, api):
     assert r.status_code in (400, 422), r.text
     assert not list((server.data_dir / "objects").glob("evil*"))
     assert not [p for p in (server.data_dir / "datasets").iterdir() if "\n" in p.name]
+
+
+def _foreign_page(api_port: int):
+    """Another site's page on a loopback port of its own that frames the keyboard box."""
+    import http.server
+    import threading
+
+    body = (f'<html><body><iframe id="f" src="http://127.0.0.1:{api_port}/teleop/keys?client=web-0" '
+            'style="width:600px;height:90px"></iframe></body></html>').encode()
+
+    class Page(http.server.BaseHTTPRequestHandler):
+        def do_GET(self):
+            self.send_response(200)
+            self.send_header("Content-Type", "text/html")
+            self.end_headers()
+            self.wfile.write(body)
+
+        def log_message(self, *a):
+            pass
+
+    srv = http.server.ThreadingHTTPServer(("127.0.0.1", 0), Page)
+    threading.Thread(target=srv.serve_forever, daemon=True).start()
+    return srv
+
+
+def test_the_keyboard_box_jogs_in_token_mode_and_no_other_page_may_frame_it(tmp_path):
+    """The Teleop panel's keyboard box is an iframe of the API port: bound to 0.0.0.0 with a
+    token, the page's session (its cookie) lets the box in and a key jogs the arm as that
+    browser client. Another page (here on its own loopback port: the same site, so the
+    SameSite cookie alone would not stop it) that frames the box gets it refused by the
+    box's CSP frame-ancestors, so a user cannot be made to type jogs into it."""
+    from playwright.sync_api import sync_playwright
+
+    from tools.studio_server import draw_3d_view, launch_chromium, until
+
+    token = "keys-box-token"
+    s = StudioServer(tmp_path, host="0.0.0.0", env={"STUDIO_TOKEN": token})
+    hdr = {"Authorization": f"Bearer {token}", **H}
+    foreign = None
+    try:
+        s.wait(headers=hdr)
+        with sync_playwright() as p:
+            b = launch_chromium(p)
+            ctx = b.new_context(viewport={"width": 1100, "height": 800})
+            pg = ctx.new_page()
+            pg.goto(s.page + f"?token={token}")
+            pg.get_by_role("tab", name="Teleop", exact=True).wait_for(timeout=120_000)
+            draw_3d_view(pg, False)
+            pg.get_by_role("tab", name="Teleop", exact=True).click()
+            box = pg.frame_locator('iframe[title="Keyboard and gamepad jog"]').locator("#box")
+            box.click(timeout=60_000)
+            box.press("w")
+            st = until(lambda: (r := httpx.get(s.api + "/api/state", headers=hdr).json())["target_source"] == "keys"
+                       and r, 30)
+            assert st["driver"].startswith("web-")
+            # the same box framed by another page, in the same browser (the session cookie
+            # goes with it): refused by the browser, nothing of the box loads
+            foreign = _foreign_page(s.api_port)
+            other = ctx.new_page()
+            other.goto(f"http://127.0.0.1:{foreign.server_address[1]}/")
+            other.wait_for_timeout(3000)
+            framed = [f for f in other.frames if f != other.main_frame]
+            assert framed and all(f.locator("#box").count() == 0 for f in framed), [f.url for f in framed]
+            b.close()
+    finally:
+        if foreign is not None:
+            foreign.shutdown()
+        s.stop()
