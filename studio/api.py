@@ -37,9 +37,9 @@ from starlette.exceptions import HTTPException
 from policy.rollout import CONTROLLERS
 from studio.app import DEFAULT_LIMITS, MAX_TELEOP_SPEED, StudioApp
 from studio.ops_teleop import JOG_AXES, JOG_STEPS_MM
-from studio.errors import StudioError
+from studio.errors import BadRequest, StudioError
 from studio.jobs import KINDS, STATES, rerun_job, resume_job, submit_job
-from studio.security import SESSION_COOKIE, OriginPolicy
+from studio.security import SESSION_COOKIE, OriginPolicy, split_host
 
 MAX_BODY_BYTES = 1 << 20      # 1 MiB: the largest body is an object file (<= 200 kB of TOML)
 SIM_STALL_S = 5.0             # /api/health: no sim loop iteration for this long = stalled
@@ -109,9 +109,9 @@ class JogReq(_Req):
                                            "degrees for yaw); null: the studio's jog step")] = None
     speed: Annotated[float | None, Field(gt=0.0, le=MAX_TELEOP_SPEED, allow_inf_nan=False, description="m/s")] = None
     source: Literal["jog", "keys", "gamepad"] = "jog"
-    client: Annotated[str | None, Field(pattern=r"^web-[0-9]{1,9}$", description=(
-        "the browser client whose keyboard / gamepad box sends this (it drives under that client's "
-        "control lease); null: the API"))] = None
+    key: Annotated[str | None, Field(pattern=r"^[A-Za-z0-9_-]{16,64}$", description=(
+        "the key the page gave a browser client's keyboard / gamepad box: the jog then runs as "
+        "that client, under its control lease; null: as the API"))] = None
 
 
 class RecordReq(_Req):
@@ -415,7 +415,12 @@ def _goal_teleop(app: StudioApp, call) -> APIRouter:
     def teleop_jog(req: JogReq) -> dict:
         """One jog step: `step_mm` mm along x, y or z (degrees about z for yaw) from the TCP
         (or from the last target when the arm rests at it), clamped to the limits."""
-        return _jsonable(app.call("teleop_jog", req.client or "api", axis=req.axis, direction=req.direction,
+        client = "api"
+        if req.key is not None:
+            client = app.client_for_jog_key(req.key)
+            if client is None:
+                raise BadRequest("unknown keyboard-box key (its page was closed or reloaded: reload the page)")
+        return _jsonable(app.call("teleop_jog", client, axis=req.axis, direction=req.direction,
                                   step_mm=req.step_mm, speed=req.speed, source=req.source))
 
     @r.post("/api/teleop/stop", tags=["teleop"])
@@ -434,29 +439,38 @@ def _goal_teleop(app: StudioApp, call) -> APIRouter:
 JOG_PAGE = Path(__file__).with_name("static") / "jog_keys.html"
 
 
-def frame_ancestors(policy: OriginPolicy | None) -> str:
-    """The CSP ``frame-ancestors`` source list of the studio's own page origins (any host
-    under a wildcard token-mode bind: the session cookie guards that case)."""
+def frame_ancestors(policy: OriginPolicy | None, host_header: str | None = None) -> str:
+    """The CSP ``frame-ancestors`` source list of the studio's own page origins: its accepted
+    host names on its ports; under a wildcard token-mode bind (any Host accepted) the host
+    this request was sent to (`host_header`, already checked), so a sibling host of the same
+    site cannot frame the box."""
     if policy is None:
         return "'self'"
-    # (CSP sources cannot name an IPv6 address: a page opened as http://[::1]:PORT shows no box)
-    hosts = ["*"] if policy.hosts is None else sorted(h for h in policy.hosts if ":" not in h)
-    return " ".join(f"{scheme}://{h}:{p}" for p in sorted(policy.ports) for h in hosts for scheme in ("http", "https"))
+    if policy.hosts is None:
+        h = split_host(host_header)[0]
+        hosts = [h] if h and ":" not in h else []
+    else:
+        # (CSP sources cannot name an IPv6 address: a page opened as http://[::1]:PORT shows no box)
+        hosts = sorted(h for h in policy.hosts if ":" not in h)
+    srcs = [f"{scheme}://{h}:{p}" for p in sorted(policy.ports) for h in hosts for scheme in ("http", "https")]
+    return " ".join(srcs) or "'none'"
 
 
 def _jog_page(policy: OriginPolicy | None) -> APIRouter:
     r = APIRouter(tags=["teleop"])
     html = JOG_PAGE.read_bytes()
-    csp = ("default-src 'none'; script-src 'unsafe-inline'; style-src 'unsafe-inline'; connect-src 'self'; "
-           f"frame-ancestors {frame_ancestors(policy)}")
+    csp = "default-src 'none'; script-src 'unsafe-inline'; style-src 'unsafe-inline'; connect-src 'self'; "
 
     @r.get("/teleop/keys", response_class=Response, responses={200: {"content": {"text/html": {}}}})
-    def jog_keys(client: Annotated[str | None, Query(pattern=r"^web-[0-9]{1,9}$")] = None) -> Response:
-        """The keyboard / gamepad jog box the Teleop panel shows as an iframe (`client`: that
-        browser client). Only the studio's own page may frame it (CSP frame-ancestors)."""
+    def jog_keys(request: Request,
+                 key: Annotated[str | None, Query(pattern=r"^[A-Za-z0-9_-]{16,64}$")] = None) -> Response:
+        """The keyboard / gamepad jog box the Teleop panel shows as an iframe (`key`: the key
+        the page gave that browser client). Only the studio's own page may frame it (CSP
+        frame-ancestors)."""
+        anc = frame_ancestors(policy, request.headers.get("host"))
         return Response(html, media_type="text/html; charset=utf-8",
-                        headers={"Content-Security-Policy": csp, "Cache-Control": "no-store",
-                                 "X-Content-Type-Options": "nosniff"})
+                        headers={"Content-Security-Policy": csp + f"frame-ancestors {anc}",
+                                 "Cache-Control": "no-store", "X-Content-Type-Options": "nosniff"})
 
     return r
 

@@ -94,6 +94,8 @@ class StudioApp:
         self._gizmo_settled = True
         self.speed = 0.05                # teleop m/s
         self.jog_step_mm = DEFAULT_JOG_STEP_MM   # a jog's step when it names none (mm, or degrees for yaw)
+        self._jog_keys: dict[str, str] = {}      # keyboard-box key -> browser client (issue_jog_key)
+        self._jog_keys_lock = threading.Lock()
         self.limits = dict(DEFAULT_LIMITS)
         self.recorder = None             # data.collect.Collector | None
         self.rec: dict = {"active": False}
@@ -160,9 +162,35 @@ class StudioApp:
         the sim thread and gets on_workcell for the current Workcell first."""
         self.call("attach", listener=listener)
 
+    # ------------------------------------------------- keyboard-box keys
+    def issue_jog_key(self, client: str) -> str:
+        """A random key for browser client `client`'s keyboard box: a jog that carries it runs
+        as that client (under its control lease). Only the page that client sees holds it, so
+        an API caller cannot jog in a browser client's name."""
+        import secrets
+
+        key = secrets.token_urlsafe(18)
+        with self._jog_keys_lock:
+            self._jog_keys[key] = client
+        return key
+
+    def drop_jog_keys(self, client: str) -> None:
+        """Forget `client`'s keyboard-box keys (it disconnected)."""
+        with self._jog_keys_lock:
+            for k in [k for k, c in self._jog_keys.items() if c == client]:
+                del self._jog_keys[k]
+
+    def client_for_jog_key(self, key: str) -> str | None:
+        import hmac
+
+        with self._jog_keys_lock:
+            items = list(self._jog_keys.items())
+        return next((c for k, c in items if hmac.compare_digest(k.encode(), key.encode())), None)
+
     def remove_listener(self, listener) -> None:
         """Detach `listener`: on the sim thread while it runs, so no hook of it runs after
-        this returns."""
+        this returns (if the sim thread does not answer within 5 s, it is dropped from here,
+        and a hook already under way may still finish)."""
         if self._thread.is_alive():
             try:
                 self.call("detach", listener=listener, timeout=5.0)

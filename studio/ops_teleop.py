@@ -140,10 +140,10 @@ def teleop_settings(app, speed: float | None = None, limits: dict | None = None,
                     jog_step_mm: float | None = None) -> dict:
     """speed m/s; limits {x|y|z|yaw: (lo, hi)} m / rad inside DEFAULT_LIMITS; jog_step_mm: the
     step of a jog that names none (one of JOG_STEPS_MM)."""
-    if jog_step_mm is not None:
-        app.jog_step_mm = check_jog_step(jog_step_mm)
-    if speed is not None:
-        app.speed = finite(speed, "speed", 0.001, MAX_TELEOP_SPEED)
+    # everything is checked before anything changes: a refused request changes nothing
+    step = None if jog_step_mm is None else check_jog_step(jog_step_mm)
+    new_speed = None if speed is None else finite(speed, "speed", 0.001, MAX_TELEOP_SPEED)
+    new = None
     if limits is not None:
         if not isinstance(limits, dict):
             raise BadRequest("limits must be an object {x|y|z|yaw: [lo, hi]}")
@@ -159,6 +159,11 @@ def teleop_settings(app, speed: float | None = None, limits: dict | None = None,
             if lo > hi:
                 raise BadRequest(f"limits.{k}: lo > hi")
             new[k] = (lo, hi)
+    if step is not None:
+        app.jog_step_mm = step
+    if new_speed is not None:
+        app.speed = new_speed
+    if new is not None:
         app.limits = new
     return {"speed": app.speed, "limits": {k: list(v) for k, v in app.limits.items()},
             "jog_step_mm": app.jog_step_mm}
@@ -177,7 +182,7 @@ def release_control(app, client: str) -> dict:
 
 OPS = {
     "teleop_target": CommandSpec(teleop_target, what="move the arm"),
-    "teleop_jog": CommandSpec(teleop_jog, what="move the arm"),
+    "teleop_jog": CommandSpec(teleop_jog, what="jog the arm"),
     "teleop_stop": CommandSpec(teleop_stop, stop=True),
     "teleop_settings": CommandSpec(teleop_settings, what="change the teleop settings"),
     # The lease commands get the sender's client id as `client` (StudioApp._execute).

@@ -96,7 +96,7 @@ def test_goal(api):
     bad(api.post("/api/goal", json={"mode": 3}), 422)
 
 
-def test_teleop(api):
+def test_teleop(server, api):
     st = api.get("/api/state").json()
     p = st["tcp_pose"]
     tgt = {"x": p[0], "y": p[1], "z": p[2] + 0.05, "yaw": p[3], "speed": 0.1}
@@ -136,15 +136,21 @@ def test_teleop(api):
         "axis": "x", "direction": 1, "step_mm": 3}), 400)
     bad(api.post("/api/teleop/jog", json={"axis": "w", "direction": 1}), 422)
     bad(api.post("/api/teleop/jog", json={"axis": "x", "direction": 0}), 422)
-    bad(api.post("/api/teleop/jog", json={"axis": "x", "direction": 1, "client": "api; x"}), 422)
+    # a browser client's name is not the API's to give: only a key the page was issued
+    bad(api.post("/api/teleop/jog", json={"axis": "x", "direction": 1, "client": "web-0"}), 422)
+    assert "unknown keyboard-box key" in bad(api.post("/api/teleop/jog", json={
+        "axis": "x", "direction": 1, "key": "k" * 24}), 400)
+    bad(api.post("/api/teleop/jog", json={"axis": "x", "direction": 1, "key": "short"}), 422)
     api.post("/api/teleop/stop")
     # the keyboard box's page: only the studio's own pages may frame it
-    r = api.get("/teleop/keys", params={"client": "web-3"})
+    r = api.get("/teleop/keys", params={"key": "k" * 24})
     assert r.status_code == 200 and r.headers["content-type"].startswith("text/html")
     assert "/api/teleop/jog" in r.text
-    anc = r.headers["content-security-policy"].split("frame-ancestors", 1)[1]
-    assert f"http://127.0.0.1:{api.base_url.port}" in anc and "evil" not in anc and "*" not in anc
-    bad(api.get("/teleop/keys", params={"client": "<script>"}), 422)
+    anc = r.headers["content-security-policy"].split("frame-ancestors", 1)[1].split(";")[0].split()
+    ports = sorted({api.base_url.port, int(server.port)})
+    assert sorted(anc) == sorted(f"{sch}://{h}:{p}" for p in ports for h in ("127.0.0.1", "localhost")
+                                 for sch in ("http", "https")), anc
+    bad(api.get("/teleop/keys", params={"key": "<script>alert(1)</script>"}), 422)
     assert api.get("/teleop/keys", headers={"Sec-Fetch-Site": "cross-site"}).status_code == 403
 
 
@@ -393,7 +399,9 @@ def test_token_required_off_loopback(tmp_path):
             assert c.get("/api/health", headers={"Cookie": "studio_session=made-up"}).status_code == 401
             keys = c.get("/teleop/keys", headers={"Cookie": f"studio_session={sid}"})
             assert keys.status_code == 200
-            assert f"http://*:{s.port}" in keys.headers["content-security-policy"]
+            # any Host is accepted here, so the box may be framed by the page of this host only
+            csp = keys.headers["content-security-policy"]
+            assert f"http://127.0.0.1:{s.port}" in csp and "*" not in csp.split("frame-ancestors", 1)[1]
 
         async def ws(port, cookie, extra=None):
             hdr = {"Cookie": f"studio_session={cookie}", **(extra or {})}

@@ -250,6 +250,15 @@ def test_a_closed_pattern_of_jog_steps_closes(app):
             app.call("teleop_jog", "web-9", **bad)
     with pytest.raises(Conflict):           # another client drives
         app.call("teleop_jog", "web-8", axis="x", direction=1)
+    # a refused settings change changes nothing (the valid step in it included)
+    with pytest.raises(BadRequest):
+        app.call("teleop_settings", "web-9", jog_step_mm=0.5, speed=float("nan"))
+    assert app.snapshot()["jog_step_mm"] == 5.0
+    # the keyboard box's keys: issued per browser client, forgotten when it goes
+    key = app.issue_jog_key("web-9")
+    assert app.client_for_jog_key(key) == "web-9" and app.client_for_jog_key("x" * len(key)) is None
+    app.drop_jog_keys("web-9")
+    assert app.client_for_jog_key(key) is None
     _rest(app)
     # an arm still on its way (or held off) is jogged from where it is, never from a far target
     far = [0.60, 0.03, 0.22, 0.1]

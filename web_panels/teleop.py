@@ -10,14 +10,15 @@ to the workspace limits. One client drives at a time; STOP is accepted from ever
 
 viser's page gives Python no key events, so the keyboard (and the browser's Gamepad API) is
 caught by a small page of the studio's own API port (``/teleop/keys``) shown here as an
-iframe, one per browser client (a client element inside the shared folder) so that its jogs
-carry that client's id and drive under its control lease. Buttons, keys and pad all send the
+iframe, one per browser client (a client element inside the shared folder) with a key the
+studio issued for that client, so that its jogs drive under that client's control lease. Buttons, keys and pad all send the
 one `teleop_jog` command; the step (0.5 / 1 / 5 mm or °) is the studio's, shared by all.
 """
 from __future__ import annotations
 
 import html
 import math
+import threading
 
 import numpy as np
 
@@ -71,8 +72,10 @@ class TeleopPanel(Panel):
                 self.jog_buttons[row] = grp
         # Filled per browser client on connect (add_keys_box); none without an API port.
         self.keys_folder = None
+        self._keys_lock = threading.Lock()
         if getattr(self.ctx.view, "api_port", None):
             self.keys_folder = g.add_folder("Keyboard / gamepad jog", expand_by_default=True)
+            self.ctx.server.on_client_disconnect(lambda c: self.ctx.app.drop_jog_keys(f"web-{c.client_id}"))
         with g.add_folder("Typed target (shows the TCP until you edit it)", expand_by_default=False):
             self.tx = g.add_number("x (mm)", 550.0, step=0.5)
             self.ty = g.add_number("y (mm)", 0.0, step=0.5)
@@ -145,11 +148,16 @@ class TeleopPanel(Panel):
                      step_mm=float(self.step.value), speed=float(self.speed.value) / 1000)
 
     def add_keys_box(self, client) -> None:
-        """This browser client's keyboard / gamepad box, in the shared folder."""
+        """This browser client's keyboard / gamepad box, in the shared folder, with a key the
+        studio issued for this client (its jogs run as this client; forgotten when it goes)."""
         if self.keys_folder is None:
             return
-        with self.keys_folder:
-            client.gui.add_html(keys_iframe(self.ctx.view.api_port, f"web-{client.client_id}"))
+        name = f"web-{client.client_id}"
+        key = self.ctx.app.issue_jog_key(name)
+        # viser runs connect callbacks on a thread pool, and one folder may be entered as a
+        # context by one thread at a time (two clients connecting at once: "already active")
+        with self._keys_lock, self.keys_folder:
+            client.gui.add_html(keys_iframe(self.ctx.view.api_port, key))
 
     def send_target(self, event, pose, source: str = "panel") -> None:
         """A teleop target from this client. A gizmo event (it carries a drag `phase`) is
@@ -191,14 +199,19 @@ class TeleopPanel(Panel):
         self.set_if_changed(self.info, "content", md)
 
 
-def keys_iframe(api_port: int, client: str, height_px: int = KEYS_BOX_PX) -> str:
-    """HTML for the keyboard / gamepad box of browser client `client` ("web-N"): an iframe of
-    ``/teleop/keys`` on the API port of the host the browser reached the page by. The
-    server cannot know that name (an address, a DNS name, a tunnel's), so the frame starts as
-    a ``srcdoc`` document, which shares the page's origin, reads the page's host and moves
-    itself on to the API port."""
-    hop = ("<script>location.replace(parent.location.protocol + '//' + parent.location.hostname + "
-           f"':{int(api_port)}/teleop/keys?client={client}')</script>")
+def keys_iframe(api_port: int, key: str, height_px: int = KEYS_BOX_PX) -> str:
+    """HTML for a browser client's keyboard / gamepad box (`key`: the key the studio issued
+    for that client): an iframe of ``/teleop/keys`` on the API port of the host the browser
+    reached the page by. The server cannot know that name (an address, a DNS name, a
+    tunnel's), so the frame starts as a ``srcdoc`` document, which shares the page's origin,
+    reads the page's host and moves itself on to the API port. An IPv6 address cannot be
+    named in the box's CSP frame-ancestors, so there it says so instead."""
+    hop = ("<body style=\"font:12px system-ui,sans-serif\"><script>const h = parent.location.hostname;"
+           "if (h.includes(':')) document.body.textContent = 'The keyboard box needs the page opened by a name "
+           "or an IPv4 address (e.g. http://localhost:' + parent.location.port + '/): a page at an IPv6 "
+           "address cannot frame it.';"
+           f"else location.replace(parent.location.protocol + '//' + h + ':{int(api_port)}/teleop/keys?key={key}')"
+           "</script></body>")
     return (f'<iframe title="Keyboard and gamepad jog" allow="gamepad" '
             f'style="width:100%;height:{height_px}px;border:0;display:block" '
             f'srcdoc="{html.escape(hop, quote=True)}"></iframe>')
