@@ -397,6 +397,10 @@ def test_token_required_off_loopback(tmp_path):
         with httpx.Client(base_url=s.api, timeout=10) as c:
             assert c.get("/api/health", headers={"Cookie": f"studio_session={sid}"}).status_code == 200
             assert c.get("/api/health", headers={"Cookie": "studio_session=made-up"}).status_code == 401
+            # the cookie goes to every port of the host: a page on another port is still refused
+            foreign = {"Cookie": f"studio_session={sid}", "Origin": "http://127.0.0.1:1",
+                       "Content-Type": "application/json"}
+            assert c.post("/api/teleop/stop", headers=foreign, content=b"{}").status_code == 403
             keys = c.get("/teleop/keys", headers={"Cookie": f"studio_session={sid}"})
             assert keys.status_code == 200
             # any Host is accepted here, so the box may be framed by the page of this host only
