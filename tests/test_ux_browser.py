@@ -12,7 +12,8 @@ the page's server-side handles (the gizmo) next to what the browser shows:
   of the way of the sample ghosts during a run; the arm is drawn with the Panda's meshes;
   the Run panel's five plots fit a 1440 x 900 screen without scrolling;
   fine-tune and train show their output names and the loaded policy;
-- the keyboard box jogs the arm by the step, as this browser client, and a gamepad does too.
+- the keyboard box jogs the arm by the step, as this browser client, and a gamepad does too;
+  two clients connecting at once each get their own box.
 """
 from __future__ import annotations
 
@@ -289,6 +290,46 @@ def test_keyboard_jog_moves_the_arm_by_the_step_as_this_browser_client(page, api
     box.press("Escape")
     until(lambda: api.get("/api/state").json()["target"] is None, 20)
     api.post("/api/teleop/settings", json={"jog_step_mm": 1.0})
+
+
+def test_clients_connecting_at_once_each_get_their_own_keyboard_box(studio):
+    """viser runs connect callbacks on a thread pool, and its shared keyboard folder may be
+    entered as a context by one thread at a time: two clients connecting together made one
+    of them raise "already active as a context" and get no box. Here the Teleop panel's
+    connect callback runs for two clients at once (their GUI stands in for a client's, and
+    holds the folder entered for a moment, as a busy server does), against the real folder;
+    each must get a box with a key of its own."""
+    from types import SimpleNamespace
+
+    panel = studio.view.panels["teleop"]
+    got, errors = {}, []
+    both = threading.Barrier(2)
+
+    def add_html(cid):
+        def add(html):
+            time.sleep(0.3)                       # the other client's callback arrives meanwhile
+            got[cid] = html
+        return add
+
+    def connect(cid):
+        client = SimpleNamespace(client_id=cid, gui=SimpleNamespace(add_html=add_html(cid)))
+        both.wait()
+        try:
+            panel.add_keys_box(client)
+        except Exception as e:  # noqa: BLE001 - what the test looks for
+            errors.append(repr(e))
+
+    ts = [threading.Thread(target=connect, args=(cid,)) for cid in (9001, 9002)]
+    for t in ts:
+        t.start()
+    for t in ts:
+        t.join(10)
+    assert not errors and set(got) == {9001, 9002}, errors
+    keys = [h.split("/teleop/keys?key=", 1)[1][:24] for h in got.values()]
+    assert keys[0] != keys[1]
+    assert {studio.app.client_for_jog_key(k) for k in keys} == {"web-9001", "web-9002"}
+    for cid in (9001, 9002):
+        studio.app.drop_jog_keys(f"web-{cid}")
 
 
 def test_close_up_view_centres_the_gizmo_and_a_drag_there_moves_the_arm(drawn, page, api, studio):
