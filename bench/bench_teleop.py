@@ -151,10 +151,17 @@ def displacement(s0: dict, s1: dict, axis: str, mm: float) -> dict:
 def jog_move(page, probe: Probe, axis: str, mm: float) -> dict:
     """One click on the jog button (at its centre: the input is timed from the press, not from
     Playwright's wait for the button to be still)."""
-    s0 = probe.at_rest()
     bb = page.get_by_role("button", name=f"{axis}{'+' if mm > 0 else '−'}", exact=True).bounding_box()
+    return one_input_move(probe, axis, mm, lambda: page.mouse.click(bb["x"] + bb["width"] / 2,
+                                                                    bb["y"] + bb["height"] / 2))
+
+
+def one_input_move(probe: Probe, axis: str, mm: float, press) -> dict:
+    """A move made by one input, `press()` (a click, a key), timed from the input, once the
+    arm rests before it."""
+    s0 = probe.at_rest()
     t0 = time.monotonic()
-    page.mouse.click(bb["x"] + bb["width"] / 2, bb["y"] + bb["height"] / 2)
+    press()
     f = probe.follow(t0, s0["stats"]["commands"])
     return {"axis": axis, "mm": mm, "inputs": 1, "missed": 0 if f["command_s"] is not None else 1,
             "input_to_command_s": _r(f["command_s"]), "input_to_settled_s": _r(f.get("settled_s")),
@@ -171,16 +178,7 @@ KEYS = {("x", 1): "w", ("x", -1): "s", ("y", 1): "a", ("y", -1): "d", ("z", 1): 
 def keys_move(page, probe: Probe, axis: str, mm: float) -> dict:
     """One key press in the Teleop panel's keyboard box (focused once, by a click, before
     the first move), with the studio's default 1 mm step."""
-    s0 = probe.at_rest()
-    t0 = time.monotonic()
-    page.keyboard.press(KEYS[(axis, 1 if mm > 0 else -1)])
-    f = probe.follow(t0, s0["stats"]["commands"])
-    return {"axis": axis, "mm": mm, "inputs": 1, "missed": 0 if f["command_s"] is not None else 1,
-            "input_to_command_s": _r(f["command_s"]), "input_to_settled_s": _r(f.get("settled_s")),
-            "release_to_settled_s": _r(f.get("settled_s")),
-            "last_command_to_settled_s": _r(f["settled_s"] - f["last_command_s"] if f["command_s"] is not None else None),
-            "residual_mm": _r(f.get("residual_mm")),
-            **displacement(s0, f["state"], axis, mm)}
+    return one_input_move(probe, axis, mm, lambda: page.keyboard.press(KEYS[(axis, 1 if mm > 0 else -1)]))
 
 
 # ---------------------------------------------------------------------- the gizmo

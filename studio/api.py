@@ -39,7 +39,7 @@ from studio.app import DEFAULT_LIMITS, MAX_TELEOP_SPEED, StudioApp
 from studio.ops_teleop import JOG_AXES, JOG_STEPS_MM
 from studio.errors import BadRequest, StudioError
 from studio.jobs import KINDS, STATES, rerun_job, resume_job, submit_job
-from studio.security import SESSION_COOKIE, OriginPolicy, split_host
+from studio.security import OriginPolicy, session_ids, split_host
 
 MAX_BODY_BYTES = 1 << 20      # 1 MiB: the largest body is an object file (<= 200 kB of TOML)
 SIM_STALL_S = 5.0             # /api/health: no sim loop iteration for this long = stalled
@@ -256,13 +256,7 @@ class Gate:
         keyboard box (an iframe on this port) is let in by the session its page came with.
         Cookies name a host, not a port, and SameSite=Strict keeps them off other sites'
         requests."""
-        if self.session_ok is None:
-            return False
-        for part in (headers.get("cookie") or "").split(";"):
-            k, _, v = part.strip().partition("=")
-            if k == SESSION_COOKIE and v and self.session_ok(v):
-                return True
-        return False
+        return self.session_ok is not None and any(map(self.session_ok, session_ids(headers.get("cookie"))))
 
 
 def _clip(x, n: int = 64):

@@ -22,8 +22,10 @@ table top z = 0), metres / radians. Δp is in the current TCP yaw frame (SPEC §
 """
 from __future__ import annotations
 
+import hmac
 import logging
 import queue
+import secrets
 import threading
 import time
 from concurrent.futures import Future
@@ -167,8 +169,6 @@ class StudioApp:
         """A random key for browser client `client`'s keyboard box: a jog that carries it runs
         as that client (under its control lease). Only the page that client sees holds it, so
         an API caller cannot jog in a browser client's name."""
-        import secrets
-
         key = secrets.token_urlsafe(18)
         with self._jog_keys_lock:
             self._jog_keys[key] = client
@@ -181,8 +181,6 @@ class StudioApp:
                 del self._jog_keys[k]
 
     def client_for_jog_key(self, key: str) -> str | None:
-        import hmac
-
         with self._jog_keys_lock:
             items = list(self._jog_keys.items())
         return next((c for k, c in items if hmac.compare_digest(k.encode(), key.encode())), None)

@@ -20,7 +20,7 @@ import threading
 import time
 from urllib.parse import parse_qs, urlencode, urlsplit, urlunsplit
 
-from studio.security import PROXY_HEADER, SESSION_COOKIE
+from studio.security import PROXY_HEADER, SESSION_COOKIE, session_ids
 
 SESSION_TTL_S = 12 * 3600.0
 MAX_SESSIONS = 1000
@@ -93,11 +93,8 @@ class TokenProxy:
                     f"HttpOnly; SameSite=Strict; Path=/\r\nContent-Length: 0\r\nConnection: close\r\n\r\n")
             return True, resp.encode()
         for h in text.split("\r\n")[1:]:
-            if h.lower().startswith("cookie:"):
-                for part in h.split(":", 1)[1].split(";"):
-                    k, _, v = part.strip().partition("=")
-                    if k == SESSION_COOKIE and self.session_ok(v):
-                        return True, None
+            if h.lower().startswith("cookie:") and any(map(self.session_ok, session_ids(h.split(":", 1)[1]))):
+                return True, None
         return False, None
 
     def _forward_head(self, head: bytes) -> bytes:

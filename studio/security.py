@@ -41,6 +41,16 @@ SESSION_COOKIE = "studio_session"      # the token gate's session (a random id, 
 STATE_CHANGING = frozenset({"POST", "PUT", "PATCH", "DELETE"})
 
 
+def session_ids(cookie_header: str | None) -> list[str]:
+    """The token gate's session ids (`SESSION_COOKIE`) in one ``Cookie`` header's value."""
+    out = []
+    for part in (cookie_header or "").split(";"):
+        k, _, v = part.strip().partition("=")
+        if k == SESSION_COOKIE and v:
+            out.append(v)
+    return out
+
+
 def split_host(value: str | None) -> tuple[str | None, int | None]:
     """``"host:port"`` / ``"[::1]:8080"`` / ``"host"`` -> (lowercase host, port or None).
     (None, None) for an empty or malformed value."""

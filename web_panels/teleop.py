@@ -11,8 +11,9 @@ to the workspace limits. One client drives at a time; STOP is accepted from ever
 viser's page gives Python no key events, so the keyboard (and the browser's Gamepad API) is
 caught by a small page of the studio's own API port (``/teleop/keys``) shown here as an
 iframe, one per browser client (a client element inside the shared folder) with a key the
-studio issued for that client, so that its jogs drive under that client's control lease. Buttons, keys and pad all send the
-one `teleop_jog` command; the step (0.5 / 1 / 5 mm or °) is the studio's, shared by all.
+studio issued for that client, so that its jogs drive under that client's control lease.
+Buttons, keys and pad all send the one `teleop_jog` command; the step (0.5 / 1 / 5 mm or °)
+is the studio's, shared by all.
 """
 from __future__ import annotations
 
