@@ -77,6 +77,11 @@ class C2FParams:
         phase 3. Without it, a socket deeper than fine_z_gate_m leaves a plug resting on
         the lip in phase 2 forever, pressing straight down with no wiggle (measured here:
         2 of 5 ground-truth rollouts into a 12 mm deep hole stuck so).
+    contact_press_m: optional depth below the measured tip that a phase-3 step commands
+        while the plug rests on a face (`stalled`), instead of dz_m (None = the paper: dz_m).
+        Not in Algorithm 1. Why: pressed dz_m into the socket's top face, the arm's
+        stiffness turns the commanded depth into a normal force whose friction holds the
+        plug where it is, so the phase-3 step's lateral correction and wiggle barely move it.
     max_steps / max_time_s: limits for the calling loop (not used by c2f_step itself).
     """
 
@@ -92,6 +97,7 @@ class C2FParams:
     yaw_noise_rad: float = 0.0
     stall_to_contact: bool = True
     stall_m: float = 0.001
+    contact_press_m: float | None = None
     max_steps: int = 60
     max_time_s: float = 60.0
 
@@ -149,10 +155,14 @@ def c2f_step(p, delta_p, params: C2FParams, rng: np.random.Generator, *,
     if (math.hypot(d[0], d[1]) > params.xy_coarse_m or abs(d[3]) > params.yaw_coarse_rad
             or d[2] > params.z_miss_m):
         return np.array([g[0], g[1], g[2] + params.H_m, g[3]]), PHASE_COARSE
-    z_next = p[2] - params.dz_m
+    fine = g[2] + params.fine_z_gate_m < p[2] and not (stalled and params.stall_to_contact)
+    press = params.dz_m
+    if stalled and not fine and params.contact_press_m is not None:
+        press = params.contact_press_m          # resting on a face: press lightly, so it can slide
+    z_next = p[2] - press
     if params.max_push_below_goal_m is not None:
         z_next = max(z_next, g[2] - params.max_push_below_goal_m)
-    if g[2] + params.fine_z_gate_m < p[2] and not (stalled and params.stall_to_contact):
+    if fine:
         return np.array([g[0], g[1], z_next, g[3]]), PHASE_FINE
     if params.noise_shared_xy:
         ux = uy = float(rng.uniform(-params.noise_m, params.noise_m))

@@ -598,6 +598,15 @@ def test_controller_noise_independent_or_shared():
     assert all(c2f_step(p, d, P, rng)[0][3] == p[3] for _ in range(20))
     w = np.array([c2f_step(p, d, C2FParams(yaw_noise_rad=0.2), rng)[0][3] - p[3] for _ in range(200)])
     assert np.abs(w).max() <= 0.2 and w.std() > 0.05
+    # the optional light press: only a phase-3 step after a stall presses contact_press_m below the
+    # measured tip; the paper's (None) presses d_z whether stalled or not, and draws the same wiggle
+    light = C2FParams(contact_press_m=0.001)
+    q, ph = c2f_step(p, d, light, _rng(), stalled=True)
+    assert ph == PHASE_CONTACT and q[2] == pytest.approx(p[2] - 0.001)
+    assert c2f_step(p, d, light, _rng())[0][2] == pytest.approx(p[2] - P.dz_m)
+    paper = c2f_step(p, d, P, _rng(), stalled=True)[0]
+    assert paper[2] == pytest.approx(p[2] - P.dz_m) and np.allclose(paper[:2], q[:2])
+    assert c2f_step(p, [0.0, 0.0, -0.05, 0.0], light, _rng(), stalled=False)[1] == PHASE_FINE
 
 
 def test_oracle_delta_noise_and_symmetry():
