@@ -141,6 +141,80 @@ def validate_geometry(spec) -> None:
                     f"{a:g} deg rotation about the plug axis ({100 * diff / g.area:.1f} % of its area)")
 
 
+
+# ------------------------------------------------------------- rotational symmetry
+# A rotation is a symmetry of a profile when the rotated outline stays this close to it
+# (IoU, and Hausdorff distance in mm); it is clearly not one below these. In between the
+# shape is ambiguous (a 0.3 mm key on a 30 mm round) and the generator draws another.
+_SYM_IOU, _SYM_HAUSDORFF_MM = 0.995, 0.1
+_ASYM_IOU, _ASYM_HAUSDORFF_MM = 0.99, 0.5
+#: Orders above this count as round (order 0): a 48-gon circle is invariant under 7.5 deg.
+MAX_ORDER = 24
+
+
+def iou(a: Polygon, b: Polygon) -> float:
+    """Intersection over union of two polygons (no alignment)."""
+    inter = a.intersection(b).area
+    union = a.area + b.area - inter
+    return float(inter / union) if union > 0 else 0.0
+
+
+def rotated_about_axis(g: Polygon, deg: float) -> Polygon:
+    """g (mm) turned by `deg` about the plug axis (0, 0)."""
+    return affinity.rotate(g, deg, origin=(0, 0))
+
+
+def rotation_is_symmetry(g: Polygon, deg: float) -> bool | None:
+    """True if rotating g by `deg` about the plug axis (0, 0) maps it onto itself, False if
+    clearly not, None if too close to tell (see the module's thresholds)."""
+    r = rotated_about_axis(g, deg)
+    v = iou(g, r)
+    h = g.exterior.hausdorff_distance(r.exterior)
+    if v >= _SYM_IOU and h <= _SYM_HAUSDORFF_MM:
+        return True
+    if v < _ASYM_IOU or h >= _ASYM_HAUSDORFF_MM:
+        return False
+    return None
+
+
+def symmetry_order(g: Polygon, max_order: int = MAX_ORDER) -> int | None:
+    """The rotational symmetry order of g about (0, 0): the largest n <= max_order with
+    g invariant under 360/n deg, 0 (round) if invariant beyond max_order, 1 for none;
+    None when some rotation is ambiguous (neither clearly a symmetry nor clearly not)."""
+    order = 1
+    for n in range(2, max_order + 1):
+        s = rotation_is_symmetry(g, 360.0 / n)
+        if s is None:
+            return None
+        if s:
+            order = n
+    if order > 1:
+        # Round if also invariant at angles no finite order below MAX_ORDER explains.
+        odd = [rotation_is_symmetry(g, a) for a in (7.0, 45.0 + 3.3, 100.1)]
+        if all(odd):
+            return 0
+        if any(o is None for o in odd):
+            return None
+    elif all(rotation_is_symmetry(g, a) for a in (7.0, 48.3, 100.1)):
+        return 0
+    return order
+
+
+def finer_symmetry(spec) -> int | None:
+    """The profile's own rotational symmetry order when it is finer than the one the file
+    declares (0 = round; a declared 3 on a hexagon: 6), else None. Declared orders that the
+    profile does not have are refused by `validate_geometry`; a lower one is legal but
+    wrong for insertion: the hole is the same outline grown by the clearance, so a plug
+    turned by 360/order seats just as well, and the declared order would count it a failure."""
+    found = symmetry_order(profile_polygon(spec.plug.profile))
+    declared = spec.symmetry
+    if found is None or found == declared or declared == 0:
+        return None
+    if found == 0 or (found > declared and found % max(declared, 1) == 0):
+        return found
+    return None
+
+
 def plug_anchor_mm(spec) -> tuple[float, float]:
     """(2,) a point of the plug's material (mm, plug frame) that lies inside the hole when,
     and only when, the plug is over it: the plug axis (0, 0) when it lies inside the

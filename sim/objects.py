@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 import re
 import tomllib
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -76,6 +76,8 @@ class ObjectSpec:
     split: str = "user"
     path: str = ""
     source: str = field(default="", repr=False)
+    #: what the loader changed in a valid file and why (shown by the CLI and the API)
+    notes: tuple[str, ...] = ()
 
     def summary(self) -> dict[str, Any]:
         return {"name": self.name, "category": self.category, "split": self.split,
@@ -239,6 +241,11 @@ def parse_object(text: str, *, path: str = "<string>", split: str = "user") -> O
         raise _err(top, "field 'socket' must be a table [socket]")
     sw = f"{top} [socket]"
     clearance = _num(sock_t, "clearance_mm", sw, lo=0.0, hi=5.0)
+    if clearance == 0.0:
+        # a plug of the hole's exact size cannot enter a rigid hole (guided insertion stalls at
+        # the mouth); 0.02 mm still inserts, and the paper's tightest socket is 0.1 mm
+        raise _err(sw, "field 'clearance_mm' = 0 must be > 0: the plug would be the hole's exact size "
+                       "and cannot enter it; use the real gap, e.g. 0.1 for a tight fit")
     depth = _num(sock_t, "depth_mm", sw, lo=2.0, hi=100.0)
     chamfer = _num(sock_t, "chamfer_mm", sw, lo=0.0, hi=5.0)
     outer = _vec(sock_t, "outer_mm", sw, 3, lo=1.0, hi=300.0)
@@ -263,8 +270,15 @@ def parse_object(text: str, *, path: str = "<string>", split: str = "user") -> O
                           outer_mm=outer, rgba=srgba),
         split=split, path=path, source=text)
     # Geometric checks need shapely; import late to keep parsing cheap.
-    from sim.geometry import validate_geometry
+    from sim.geometry import finer_symmetry, validate_geometry
     validate_geometry(spec)
+    found = finer_symmetry(spec)
+    if found is not None:
+        what = "round" if found == 0 else f"of order {found}, unchanged under a {360 / found:g} deg turn"
+        spec = replace(spec, symmetry=found, notes=(
+            f"{top}: field 'symmetry' = {sym}, but the profile is {what}; symmetry {found} is used, since the "
+            f"plug seats turned so (with {sym}, such an insertion would count as a failure). "
+            f"Write symmetry = {found} to silence this note",))
     return spec
 
 

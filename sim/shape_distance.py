@@ -19,64 +19,10 @@ import shapely
 from shapely import affinity
 from shapely.geometry import Polygon
 
+from sim.geometry import MAX_ORDER, rotated_about_axis, iou, rotation_is_symmetry, symmetry_order  # noqa: F401 - re-exported
+
 #: Generated profiles at least this similar (aligned IoU) to a held-out one are refused.
 HELDOUT_IOU_LIMIT = 0.9
-
-# A rotation is a symmetry of a profile when the rotated outline stays this close to it
-# (IoU, and Hausdorff distance in mm); it is clearly not one below these. In between the
-# shape is ambiguous (a 0.3 mm key on a 30 mm round) and the generator draws another.
-_SYM_IOU, _SYM_HAUSDORFF_MM = 0.995, 0.1
-_ASYM_IOU, _ASYM_HAUSDORFF_MM = 0.99, 0.5
-#: Orders above this count as round (order 0): a 48-gon circle is invariant under 7.5 deg.
-MAX_ORDER = 24
-
-
-def iou(a: Polygon, b: Polygon) -> float:
-    """Intersection over union of two polygons (no alignment)."""
-    inter = a.intersection(b).area
-    union = a.area + b.area - inter
-    return float(inter / union) if union > 0 else 0.0
-
-
-def _rotated(g: Polygon, deg: float) -> Polygon:
-    return affinity.rotate(g, deg, origin=(0, 0))
-
-
-def rotation_is_symmetry(g: Polygon, deg: float) -> bool | None:
-    """True if rotating g by `deg` about the plug axis (0, 0) maps it onto itself, False if
-    clearly not, None if too close to tell (see the module's thresholds)."""
-    r = _rotated(g, deg)
-    v = iou(g, r)
-    h = g.exterior.hausdorff_distance(r.exterior)
-    if v >= _SYM_IOU and h <= _SYM_HAUSDORFF_MM:
-        return True
-    if v < _ASYM_IOU or h >= _ASYM_HAUSDORFF_MM:
-        return False
-    return None
-
-
-def symmetry_order(g: Polygon, max_order: int = MAX_ORDER) -> int | None:
-    """The rotational symmetry order of g about (0, 0): the largest n <= max_order with
-    g invariant under 360/n deg, 0 (round) if invariant beyond max_order, 1 for none;
-    None when some rotation is ambiguous (neither clearly a symmetry nor clearly not)."""
-    order = 1
-    for n in range(2, max_order + 1):
-        s = rotation_is_symmetry(g, 360.0 / n)
-        if s is None:
-            return None
-        if s:
-            order = n
-    if order > 1:
-        # Round if also invariant at angles no finite order below MAX_ORDER explains.
-        odd = [rotation_is_symmetry(g, a) for a in (7.0, 45.0 + 3.3, 100.1)]
-        if all(odd):
-            return 0
-        if any(o is None for o in odd):
-            return None
-    elif all(rotation_is_symmetry(g, a) for a in (7.0, 48.3, 100.1)):
-        return 0
-    return order
-
 
 def centred(g: Polygon) -> Polygon:
     c = g.centroid
@@ -113,13 +59,13 @@ def aligned_iou(a: Polygon, b: Polygon, sym_a: int = 1, sym_b: int = 1, *,
     else:
         n = max(1, int(math.ceil(period / step_deg)))
         angles = [period * k / n for k in range(n)]
-    rots = [_rotated(B, t) for t in angles]
+    rots = [rotated_about_axis(B, t) for t in angles]
     inter = shapely.area(shapely.intersection(A, np.array(rots, dtype=object)))
     k = int(np.argmax(inter))
     best_t, best_x, best_y = angles[k], 0.0, 0.0
 
     def value(t, x, y):
-        return iou(A, affinity.translate(_rotated(B, t), x, y))
+        return iou(A, affinity.translate(rotated_about_axis(B, t), x, y))
 
     best = value(best_t, 0.0, 0.0)
     if refine:

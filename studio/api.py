@@ -358,9 +358,11 @@ def _scene(app: StudioApp, call) -> APIRouter:
 
     @r.post("/api/objects", status_code=201, responses=errors(400, 409, 422))
     def add_object(req: ObjectReq) -> dict:
-        """Add an object file (TOML text, SPEC §3); errors name the bad field (422)."""
+        """Add an object file (TOML text, SPEC §3); errors name the bad field (422). `notes`
+        says what the loader changed in a valid file (a symmetry order lower than the
+        profile's own is raised to it)."""
         spec = app.store.save_object(req.toml)
-        return {"name": spec.name, **spec.summary()}
+        return {"name": spec.name, **spec.summary(), "notes": list(spec.notes)}
 
     @r.get("/api/scene")
     def get_scene() -> dict:

@@ -60,7 +60,10 @@ def test_objects_and_scene(api):
     names = {o["name"] for o in api.get("/api/objects").json()}
     assert {"rectangle", "usb-1", "hdmi"} <= names
     r = api.post("/api/objects", json={"toml": HEX.read_text()})
-    assert r.status_code == 201 and r.json()["name"] == "hex-12"
+    assert r.status_code == 201 and r.json()["name"] == "hex-12" and r.json()["notes"] == []
+    r = api.post("/api/objects", json={"toml": HEX.read_text().replace("symmetry = 6", "symmetry = 3")
+                                       .replace('name = "hex-12"', 'name = "hex-12-as-3"')})
+    assert r.status_code == 201 and r.json()["symmetry"] == 6 and "symmetry = 6" in r.json()["notes"][0]
     assert "hex-12" in {o["name"] for o in api.get("/api/objects").json()}
     assert "symmetry" in bad(api.post("/api/objects", json={"toml": HEX.read_text().replace("symmetry = 6", "symmetry = -3")}), 422)
     bad(api.post("/api/objects", json={"toml": "not toml ["}), 422)

@@ -32,6 +32,14 @@ def test_sim_check_user_file():
     assert {"steps", "sim_time_s"} <= set(r)
 
 
+def test_sim_check_notes_a_symmetry_raised_to_the_profiles_own(tmp_path):
+    f = tmp_path / "hex-as-2.toml"
+    f.write_text(EXAMPLE.read_text().replace("symmetry = 6", "symmetry = 2"))
+    p = run("sim", "check", "--object", str(f), "--seed", "7", "--json")
+    assert json.loads(p.stdout.strip().splitlines()[-1])["inserted"] is True
+    assert "studio: note:" in p.stderr and "symmetry = 6" in p.stderr
+
+
 def test_sim_check_broken_file_names_field(tmp_path):
     bad = tmp_path / "bad.toml"
     bad.write_text("".join(l for l in EXAMPLE.read_text().splitlines(True) if not l.startswith("depth_mm")))

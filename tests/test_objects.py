@@ -42,6 +42,7 @@ def test_user_file_by_path():
     (lambda t: t.replace('kind = "polygon"', 'kind = "blob"'), "kind"),
     (lambda t: t.replace("length_mm = 30", "length_mm = \"long\""), "length_mm"),
     (lambda t: t.replace("clearance_mm = 0.5", "clearance_mm = -1"), "clearance_mm"),
+    (lambda t: t.replace("clearance_mm = 0.5", "clearance_mm = 0"), "clearance_mm"),
     (lambda t: t.replace("symmetry = 6", "symmetry = 4"), "symmetry"),
     (lambda t: t.replace('name = "hex-12"', 'name = "Hex 12!"'), "name"),
     (lambda t: t.replace("outer_mm = [40, 40, 20]", "outer_mm = [14, 40, 20]"), "outer_mm"),
@@ -55,6 +56,31 @@ def test_bad_files_name_the_field(edit, field):
     with pytest.raises(ObjectFileError) as e:
         parse_object(edit(BASE), path="x.toml")
     assert field in str(e.value)
+
+
+@pytest.mark.parametrize("declared, profile, found", [
+    (3, None, 6),                                                          # the hexagon of BASE
+    (2, None, 6),
+    (1, '{ kind = "rect", w_mm = 3, h_mm = 24 }', 2),                     # a stick, declared asymmetric
+    (4, '{ kind = "circle", d_mm = 5 }', 0),                              # a round plug, declared square
+    (2, '{ kind = "rect", w_mm = 10, h_mm = 10, angle_deg = 30 }', 4),
+])
+def test_a_symmetry_lower_than_the_profiles_own_is_raised_to_it_with_a_note(declared, profile, found):
+    """A declared order the profile does not have is refused (above); a lower one the
+    profile does have is legal but counts a plug seated at one of the other turns as a
+    failure, so the loader uses the profile's own order and says so."""
+    t = BASE.replace("symmetry = 6", f"symmetry = {declared}")
+    if profile is not None:
+        t = t.replace(t[t.index("profile = "):t.index("\n", t.index("profile = "))], f"profile = {profile}")
+    o = parse_object(t, path="x.toml")
+    assert o.symmetry == found
+    assert len(o.notes) == 1 and f"'symmetry' = {declared}" in o.notes[0] and f"symmetry = {found}" in o.notes[0]
+
+
+def test_declared_symmetries_that_are_the_profiles_own_get_no_note():
+    assert parse_object(BASE).notes == ()
+    assert parse_object(ELL_NOTCH).notes == () and parse_object(ELL_NOTCH).symmetry == 1
+    assert all(o.notes == () for o in library())
 
 
 def test_missing_and_unknown():

@@ -24,9 +24,18 @@ def resolve(name_or_path: str):
     from sim.objects import ObjectFileError, resolve_object
 
     try:
-        return resolve_object(name_or_path)
+        return note_changes([resolve_object(name_or_path)])[0]
     except ObjectFileError as e:
         die(str(e))
+
+
+def note_changes(specs: list) -> list:
+    """Print what the loader changed in each valid object file (`ObjectSpec.notes`) to
+    stderr, once per object, and pass the specs through."""
+    for s in specs:
+        for n in getattr(s, "notes", ()):
+            print(f"studio: note: {n}", file=sys.stderr)
+    return specs
 
 
 def expand(objects: str) -> list:
@@ -35,7 +44,7 @@ def expand(objects: str) -> list:
     from sim.objects import ObjectFileError
 
     try:
-        return expand_objects(objects.split(","))
+        return note_changes(expand_objects(objects.split(",")))
     except ObjectFileError as e:
         die(str(e))
 
