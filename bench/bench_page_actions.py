@@ -1,7 +1,9 @@
 """What a Playwright action costs in the studio's page with its 3-D view drawn and shrunk
-(`tools.studio_server.draw_3d_view`), in the same run: a real `studio serve`, headless
+(`tools.studio_server.draw_3d_view`), with and without shadows (the Teleop panel's
+*Shadows* box), in the same run: a real `studio serve` (default: shadows on), headless
 Chromium (software WebGL), 1100 x 800, the mean time of a tab click (Teleop, then Dataset,
-`--clicks` times each way) and the page's requestAnimationFrame rate over 3 s.
+`--clicks` times each way) and the page's requestAnimationFrame rate over 3 s. Order:
+drawn, shrunk, drawn again (all with shadows), then drawn and shrunk without shadows.
 
     MUJOCO_GL=egl .venv/bin/python bench/bench_page_actions.py [--clicks 3] [--out results/bench/page_actions.json]
 
@@ -63,6 +65,13 @@ def main() -> None:
             draw_3d_view(page, True)
             time.sleep(2)
             out["drawn_again"] = measure(page, a.clicks)
+            page.get_by_role("tab", name="Teleop", exact=True).click()
+            page.get_by_label("Shadows", exact=True).uncheck()
+            time.sleep(2)
+            out["drawn_no_shadows"] = measure(page, a.clicks)
+            draw_3d_view(page, False)
+            time.sleep(2)
+            out["shrunk_no_shadows"] = measure(page, a.clicks)
             b.close()
     finally:
         srv.stop()

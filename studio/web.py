@@ -145,12 +145,15 @@ class WebView:
     """Owns the viser server; an app listener (hooks run on the sim thread)."""
 
     def __init__(self, app, host: str = "127.0.0.1", port: int = 8080, policy=None,
-                 proxy_secret: str | None = None, arm_meshes: bool = True, api_port: int | None = None):
+                 proxy_secret: str | None = None, arm_meshes: bool = True, api_port: int | None = None,
+                 shadows: bool = True):
         """policy: the `studio.security.OriginPolicy` for the page and its websocket
         (default: loopback names on `port`); proxy_secret: in token mode, the header secret
         only the token gate in front of this (loopback) port knows; arm_meshes: draw the
         Panda's meshes (False, or the package missing: the capsules); api_port: the REST
-        API's port, whose keyboard / gamepad box the Teleop panel shows (None: no box)."""
+        API's port, whose keyboard / gamepad box the Teleop panel shows (None: no box);
+        shadows: whether a browser's 3-D view starts with the default lights' shadows (each
+        client can turn them off in the Teleop panel; software WebGL draws far faster without)."""
         import viser
         from viser import _messages
 
@@ -159,6 +162,7 @@ class WebView:
 
         self.app = app
         self.api_port = api_port
+        self.shadows = bool(shadows)
         fix_malloc_thresholds()     # a reconnecting client must not grow the RSS (studio.malloc)
         install_memory_dump()       # only with $STUDIO_MEMORY_DUMP set (a debugging aid)
         policy = policy or OriginPolicy.for_bind(host, [port], token_mode=False)
@@ -191,6 +195,7 @@ class WebView:
         self._build_overlays()
         self._build_gui()
         self.server.on_client_connect(self.panels["teleop"].add_keys_box)
+        self.server.on_client_connect(self.panels["teleop"].add_view_options)
         app.add_listener(self)
         self._ui_stop = threading.Event()
         self._ui = threading.Thread(target=self._ui_loop, name="studio-ui", daemon=True)

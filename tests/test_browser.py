@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from tools.studio_server import StudioServer, draw_3d_view, launch_chromium, tiny_checkpoint, until
+from tools.studio_server import NO_SHADOWS, StudioServer, draw_3d_view, launch_chromium, tiny_checkpoint, until
 
 pytest.importorskip("playwright.sync_api")
 if not Path("/usr/bin/chromium").exists():
@@ -18,7 +18,7 @@ if not Path("/usr/bin/chromium").exists():
 @pytest.fixture(scope="module")
 def server(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("studio_browser")
-    s = StudioServer(tmp, checkpoint=tiny_checkpoint(tmp / "tiny.safetensors")).wait()
+    s = StudioServer(tmp, checkpoint=tiny_checkpoint(tmp / "tiny.safetensors"), extra=NO_SHADOWS).wait()
     yield s
     s.stop()
 

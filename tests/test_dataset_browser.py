@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tools.studio_server import StudioServer, draw_3d_view, launch_chromium, until
+from tools.studio_server import NO_SHADOWS, StudioServer, draw_3d_view, launch_chromium, until
 
 pytest.importorskip("playwright.sync_api")
 if not Path("/usr/bin/chromium").exists():
@@ -67,7 +67,7 @@ def seed_dataset(root: Path) -> dict:
 def seeded(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("ds_browser")
     info = seed_dataset(tmp / "studio-data" / "datasets" / "many")
-    s = StudioServer(tmp).wait()
+    s = StudioServer(tmp, extra=NO_SHADOWS).wait()
     yield s, info
     s.stop()
 

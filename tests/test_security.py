@@ -11,7 +11,7 @@ import json
 import httpx
 import pytest
 
-from tools.studio_server import StudioServer
+from tools.studio_server import NO_SHADOWS, StudioServer
 
 EVIL = "http://evil.example"
 H = {"X-Studio-Client": "tests"}
@@ -19,7 +19,7 @@ H = {"X-Studio-Client": "tests"}
 
 @pytest.fixture(scope="module")
 def server(tmp_path_factory):
-    s = StudioServer(tmp_path_factory.mktemp("studio_sec")).wait()
+    s = StudioServer(tmp_path_factory.mktemp("studio_sec"), extra=NO_SHADOWS).wait()
     yield s
     s.stop()
 
@@ -195,7 +195,7 @@ def test_the_keyboard_box_jogs_in_token_mode_and_no_other_page_may_frame_it(tmp_
     from tools.studio_server import draw_3d_view, launch_chromium, until
 
     token = "keys-box-token"
-    s = StudioServer(tmp_path, host="0.0.0.0", env={"STUDIO_TOKEN": token})
+    s = StudioServer(tmp_path, host="0.0.0.0", env={"STUDIO_TOKEN": token}, extra=NO_SHADOWS)
     hdr = {"Authorization": f"Bearer {token}", **H}
     foreign = None
     try:

@@ -36,7 +36,7 @@ HDR = {"X-Studio-Client": "test"}
 
 
 class InProcessStudio:
-    def __init__(self, tmp: Path):
+    def __init__(self, tmp: Path, shadows: bool = False):
         import uvicorn
 
         from studio.api import create_api
@@ -48,7 +48,10 @@ class InProcessStudio:
         # the insertions use the oracle controller (fast; no policy needed)
         self.app = StudioApp(StudioConfig(object="rectangle", data_dir=str(tmp / "data"))).start()
         policy = OriginPolicy.for_bind("127.0.0.1", [self.port, self.api_port], token_mode=False)
-        self.view = WebView(self.app, host="127.0.0.1", port=self.port, policy=policy, api_port=self.api_port)
+        # Without shadows (`studio serve --no-shadows`): software WebGL draws the 3-D view 2-3x
+        # faster, which is what the gizmo tests pay for (the soak keeps the default's shadows).
+        self.view = WebView(self.app, host="127.0.0.1", port=self.port, policy=policy, api_port=self.api_port,
+                            shadows=shadows)
         cfg = uvicorn.Config(create_api(self.app, policy=policy), host="127.0.0.1", port=self.api_port,
                              log_level="warning", access_log=False)
         self.http = uvicorn.Server(cfg)
@@ -330,6 +333,38 @@ def test_clients_connecting_at_once_each_get_their_own_keyboard_box(studio):
     assert {studio.app.client_for_jog_key(k) for k in keys} == {"web-9001", "web-9002"}
     for cid in (9001, 9002):
         studio.app.drop_jog_keys(f"web-{cid}")
+
+
+def test_the_shadows_checkbox_switches_this_browsers_shadow_maps_only(page, studio):
+    """The Teleop panel's *Shadows* box starts as the studio was started (this module's
+    studio: without), and switching it sends the default lights with or without shadow maps
+    to this browser client alone: nothing goes to the other clients through the server."""
+    from viser import _messages
+
+    sent, broadcast = [], []
+    client = next(iter(studio.view.server.get_clients().values()))
+    spies = []
+    for iface, box in ((client.scene._websock_interface, sent), (studio.view.server._websock_server, broadcast)):
+        orig = iface.queue_message
+
+        def spy(msg, *a, _orig=orig, _box=box, **kw):
+            if isinstance(msg, _messages.EnableLightsMessage):
+                _box.append(msg.cast_shadow)
+            return _orig(msg, *a, **kw)
+        iface.queue_message = spy
+        spies.append(iface)
+    try:
+        tab(page, "Teleop")
+        cb = page.get_by_label("Shadows", exact=True)
+        assert not cb.is_checked()
+        cb.check()
+        until(lambda: sent == [True], 10)
+        cb.uncheck()
+        until(lambda: sent == [True, False], 10)
+        assert broadcast == []
+    finally:
+        for iface in spies:
+            del iface.queue_message
 
 
 def test_close_up_view_centres_the_gizmo_and_a_drag_there_moves_the_arm(drawn, page, api, studio):

@@ -55,6 +55,12 @@ def tiny_checkpoint(path: Path) -> Path:
     return save_checkpoint(path, pol)
 
 
+#: `StudioServer(extra=NO_SHADOWS)`: pages without shadow maps. Software WebGL renders the
+#: lights' shadow maps every frame at their own size, so even a shrunk 3-D view pays for them;
+#: the browser tests that do not look at shadows start the studio this way.
+NO_SHADOWS = ["--no-shadows"]
+
+
 class StudioServer:
     """`studio serve` in a subprocess; `api` / `page` are base URLs."""
 

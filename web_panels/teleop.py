@@ -72,8 +72,10 @@ class TeleopPanel(Panel):
                 grp.on_click(lambda ev: self.jog(ev, ev.target.value))
                 self.jog_buttons[row] = grp
         # Filled per browser client on connect (add_keys_box); none without an API port.
+        # viser runs connect callbacks on a thread pool, and a shared folder may be entered
+        # as a context by one thread at a time: every per-client entry takes this lock.
         self.keys_folder = None
-        self._keys_lock = threading.Lock()
+        self._client_gui_lock = threading.Lock()
         if getattr(self.ctx.view, "api_port", None):
             self.keys_folder = g.add_folder("Keyboard / gamepad jog", expand_by_default=True)
             self.ctx.server.on_client_disconnect(lambda c: self.ctx.app.drop_jog_keys(f"web-{c.client_id}"))
@@ -83,7 +85,10 @@ class TeleopPanel(Panel):
             self.tz = g.add_number("z (mm)", 120.0, step=0.5)
             self.tyaw = g.add_number("yaw (deg)", 0.0, step=0.5)
             self.go = g.add_button("Go")
-        self.close_up = g.add_button("View the gripper up close")
+        # This browser's view of the scene: camera and lights (per client, no studio state).
+        self.view_folder = g.add_folder("3-D view (this browser)", expand_by_default=True)
+        with self.view_folder:
+            self.close_up = g.add_button("View the gripper up close")
         self.take = g.add_button("Take control")
         self.info = g.add_markdown("")
         self._anchor = GizmoAnchor()
@@ -155,10 +160,25 @@ class TeleopPanel(Panel):
             return
         name = f"web-{client.client_id}"
         key = self.ctx.app.issue_jog_key(name)
-        # viser runs connect callbacks on a thread pool, and one folder may be entered as a
-        # context by one thread at a time (two clients connecting at once: "already active")
-        with self._keys_lock, self.keys_folder:
+        with self._client_gui_lock, self.keys_folder:      # two clients at once: "already active"
             client.gui.add_html(keys_iframe(self.ctx.view.api_port, key))
+
+    def add_view_options(self, client) -> None:
+        """This browser client's own view options, in the shared "3-D view" folder: a
+        *Shadows* checkbox for the default lights' shadow maps (on by default unless the
+        studio was started with ``--no-shadows``). Software WebGL (a browser without a GPU)
+        draws the view 2-3x faster without them (bench/bench_page_actions.py), and every
+        other client keeps its own choice."""
+        on = bool(getattr(self.ctx.view, "shadows", True))
+        if not on:
+            client.scene.configure_default_lights(enabled=True, cast_shadow=False)
+        with self._client_gui_lock, self.view_folder:
+            box = client.gui.add_checkbox("Shadows", initial_value=on,
+                                          hint="Off draws the 3-D view much faster in a browser without a GPU")
+
+        @box.on_update
+        def _(ev):
+            client.scene.configure_default_lights(enabled=True, cast_shadow=bool(box.value))
 
     def send_target(self, event, pose, source: str = "panel") -> None:
         """A teleop target from this client. A gizmo event (it carries a drag `phase`) is

@@ -151,13 +151,14 @@ def cmd_serve(a) -> int:
 
         try:
             if token is None:
-                view = WebView(app, host=a.host, port=a.port, policy=policy, api_port=a.api_port)
+                view = WebView(app, host=a.host, port=a.port, policy=policy, api_port=a.api_port,
+                               shadows=not a.no_shadows)
             else:
                 from studio.auth_proxy import TokenProxy
 
                 inner, secret = _free_port(), secrets.token_urlsafe(24)
                 view = WebView(app, host="127.0.0.1", port=inner, policy=policy, proxy_secret=secret,
-                               api_port=a.api_port)
+                               api_port=a.api_port, shadows=not a.no_shadows)
                 proxy = TokenProxy(a.host, a.port, inner, token, secret).start()
         except (OSError, RuntimeError) as e:
             if view is not None:
@@ -219,5 +220,8 @@ def register(sub, groups) -> None:
     s.add_argument("--headless", action="store_true", help="serve only the API (no viser page, no rendering)")
     s.add_argument("--data-dir", default="runs/studio", help="goals, datasets, checkpoints, job folders")
     s.add_argument("--seed", type=int, default=0, help="initial scene seed")
+    s.add_argument("--no-shadows", action="store_true",
+                   help="pages start without shadows in the 3-D view (each page can switch them in its Teleop panel); "
+                        "a browser without a GPU draws the view about 2-3x faster without")
     s.add_argument("--verbose", action="store_true")
     s.set_defaults(fn=cmd_serve)
