@@ -101,6 +101,13 @@ class C2FParams:
     max_steps: int = 60
     max_time_s: float = 60.0
 
+    def __post_init__(self):
+        # A press no deeper than stall_m can never read as a descent (move_to also stops
+        # within its 1 mm tolerance), so every later step would stall and press lightly again.
+        if self.contact_press_m is not None and not self.contact_press_m > self.stall_m:
+            raise ValueError(f"contact_press_m = {self.contact_press_m} m must exceed stall_m = {self.stall_m} m "
+                             f"(a lighter press never reads as a descent); use none for Algorithm 1's d_z")
+
 
 def c2f_overrides(items) -> dict:
     """Parse ``KEY=VALUE`` strings (a CLI's ``--c2f noise_m=0.001``) into a dict of
@@ -134,6 +141,10 @@ def c2f_overrides(items) -> dict:
         if not isinstance(val, bool) and not (math.isfinite(val) and val >= 0):
             raise ValueError(f"--c2f {key}: need a finite number >= 0, got {raw!r}")
         out[key] = val
+    try:
+        C2FParams(**out)                 # the checks between fields, before anything runs
+    except ValueError as e:
+        raise ValueError(f"--c2f: {e}") from None
     return out
 
 

@@ -22,8 +22,8 @@ from torch.utils.data import Dataset
 from policy.augment import AugmentConfig, augment
 from policy.checkpoint import (CheckpointError, load_checkpoint, read_meta, read_train_state, save_checkpoint,
                                sidecar_path, state_dir)
-from policy.controller import (PHASE_COARSE, PHASE_CONTACT, PHASE_FINE, C2FParams, c2f_step, direct_step,
-                               oracle_delta)
+from policy.controller import (PHASE_COARSE, PHASE_CONTACT, PHASE_FINE, C2FParams, c2f_overrides, c2f_step,
+                               direct_step, oracle_delta)
 from policy.diffusion import NoiseSchedule, squared_cosine_betas
 from policy.model import DeltaPolicy, DiffusionHead, PolicyConfig, compute_delta_stats
 from policy.resnet import RESNET18_TRUNK_PARAMS, ResNet18GN, count_params, gn_groups, load_imagenet_safetensors
@@ -600,13 +600,18 @@ def test_controller_noise_independent_or_shared():
     assert np.abs(w).max() <= 0.2 and w.std() > 0.05
     # the optional light press: only a phase-3 step after a stall presses contact_press_m below the
     # measured tip; the paper's (None) presses d_z whether stalled or not, and draws the same wiggle
-    light = C2FParams(contact_press_m=0.001)
+    light = C2FParams(contact_press_m=0.002)
     q, ph = c2f_step(p, d, light, _rng(), stalled=True)
-    assert ph == PHASE_CONTACT and q[2] == pytest.approx(p[2] - 0.001)
+    assert ph == PHASE_CONTACT and q[2] == pytest.approx(p[2] - 0.002)
     assert c2f_step(p, d, light, _rng())[0][2] == pytest.approx(p[2] - P.dz_m)
     paper = c2f_step(p, d, P, _rng(), stalled=True)[0]
     assert paper[2] == pytest.approx(p[2] - P.dz_m) and np.allclose(paper[:2], q[:2])
     assert c2f_step(p, [0.0, 0.0, -0.05, 0.0], light, _rng(), stalled=False)[1] == PHASE_FINE
+    # a press no deeper than stall_m would never read as a descent: refused, naming both
+    for v in ("0", "0.001"):
+        with pytest.raises(ValueError, match="contact_press_m .* must exceed stall_m"):
+            c2f_overrides([f"contact_press_m={v}"])
+    assert c2f_overrides(["contact_press_m=0.002"]) == {"contact_press_m": 0.002}
 
 
 def test_oracle_delta_noise_and_symmetry():

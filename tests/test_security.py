@@ -208,6 +208,7 @@ def test_the_keyboard_box_jogs_in_token_mode_and_no_other_page_may_frame_it(tmp_
             pg.get_by_role("tab", name="Teleop", exact=True).wait_for(timeout=120_000)
             draw_3d_view(pg, False)
             pg.get_by_role("tab", name="Teleop", exact=True).click()
+            assert not pg.get_by_label("Shadows", exact=True).is_checked()     # --no-shadows reached the page
             box = pg.frame_locator('iframe[title="Keyboard and gamepad jog"]').locator("#box")
             box.click(timeout=60_000)
             box.press("w")

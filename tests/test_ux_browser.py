@@ -367,6 +367,37 @@ def test_the_shadows_checkbox_switches_this_browsers_shadow_maps_only(page, stud
             del iface.queue_message
 
 
+def test_a_connecting_browser_gets_its_lights_as_the_studio_was_started(studio, monkeypatch):
+    """The lights go to every connecting client, shadows as the studio was started (this
+    module's studio: without), with a box showing the same: a page that reconnects after
+    turning its shadows off keeps its lights but gets a fresh box, which must not lie."""
+    from types import SimpleNamespace
+
+    lights, boxes = [], []
+
+    class Box:
+        def __init__(self, label, initial_value, hint=None):
+            self.label, self.value = label, initial_value
+            boxes.append(self)
+
+        def on_update(self, fn):
+            self.fn = fn
+            return fn
+
+    client = SimpleNamespace(client_id=9003, gui=SimpleNamespace(add_checkbox=Box),
+                             scene=SimpleNamespace(configure_default_lights=lambda **kw: lights.append(kw)))
+    panel = studio.view.panels["teleop"]
+    panel.add_view_options(client)
+    assert lights == [{"enabled": True, "cast_shadow": False}]
+    assert [(b.label, b.value) for b in boxes] == [("Shadows", False)]
+    monkeypatch.setattr(studio.view, "shadows", True)
+    panel.add_view_options(client)
+    assert lights[-1] == {"enabled": True, "cast_shadow": True} and boxes[-1].value is True
+    boxes[-1].value = False
+    boxes[-1].fn(None)
+    assert lights[-1] == {"enabled": True, "cast_shadow": False}
+
+
 def test_close_up_view_centres_the_gizmo_and_a_drag_there_moves_the_arm(drawn, page, api, studio):
     """*View the gripper up close* puts this client's orbit target on the measured TCP at
     0.3 m, along the view it had: the gizmo is then at the centre of the 3-D view, not under

@@ -170,8 +170,8 @@ class TeleopPanel(Panel):
         draws the view 2-3x faster without them (bench/bench_page_actions.py), and every
         other client keeps its own choice."""
         on = bool(getattr(self.ctx.view, "shadows", True))
-        if not on:
-            client.scene.configure_default_lights(enabled=True, cast_shadow=False)
+        # Always sent: a page that reconnects keeps its lights but gets a fresh box (ticked)
+        client.scene.configure_default_lights(enabled=True, cast_shadow=on)
         with self._client_gui_lock, self.view_folder:
             box = client.gui.add_checkbox("Shadows", initial_value=on,
                                           hint="Off draws the 3-D view much faster in a browser without a GPU")

@@ -1,5 +1,8 @@
 #!/usr/bin/env bash
-# Validation runs for RULE.md. Resumable: a finished JSON is skipped.
+# Validation runs for RULE.md, as far as they went (session 15). Resumable: a finished JSON
+# is skipped. Stopped after seed 0: both candidates were already more than 2 below the
+# paper's controller at seed 0 (95 / 78 / 90), which the rule rejects whatever seeds 1, 2
+# give. contact_press_m=0.001 is refused by the CLI since (it never reads as a descent).
 set -euo pipefail
 cd "$(dirname "$0")/../../.."
 VAL=/work/runs/universe/objects_val
@@ -11,8 +14,6 @@ run() {  # name seed extra-args...
   MUJOCO_GL=egl .venv/bin/studio eval --objects "$VAL" --trials 5 --seed "$seed" --workers 2 "$@" --json "$f.tmp" > "$f.log" 2>&1
   mv "$f.tmp" "$f"
 }
-for s in 0 1 2; do
-  run paper $s
-  run press1 $s --c2f contact_press_m=0.001
-  run press2 $s --c2f contact_press_m=0.002
-done
+run paper 0
+run press1 0 --c2f contact_press_m=0.001
+run press2 0 --c2f contact_press_m=0.002
