@@ -48,7 +48,7 @@ class InProcessStudio:
         # the insertions use the oracle controller (fast; no policy needed)
         self.app = StudioApp(StudioConfig(object="rectangle", data_dir=str(tmp / "data"))).start()
         policy = OriginPolicy.for_bind("127.0.0.1", [self.port, self.api_port], token_mode=False)
-        # Without shadows (`studio serve --no-shadows`): software WebGL draws the 3-D view 2-3x
+        # Without shadows (`studio serve --no-shadows`): software WebGL acts on the page about 1.5x
         # faster, which is what the gizmo tests pay for (the soak keeps the default's shadows).
         self.view = WebView(self.app, host="127.0.0.1", port=self.port, policy=policy, api_port=self.api_port,
                             shadows=shadows)

@@ -167,7 +167,7 @@ class TeleopPanel(Panel):
         """This browser client's own view options, in the shared "3-D view" folder: a
         *Shadows* checkbox for the default lights' shadow maps (on by default unless the
         studio was started with ``--no-shadows``). Software WebGL (a browser without a GPU)
-        draws the view 2-3x faster without them (bench/bench_page_actions.py), and every
+        acts about 1.5x faster without them (bench/bench_page_actions.py), and every
         other client keeps its own choice."""
         on = bool(getattr(self.ctx.view, "shadows", True))
         # Always sent: a page that reconnects keeps its lights but gets a fresh box (ticked)

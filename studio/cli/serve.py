@@ -222,6 +222,6 @@ def register(sub, groups) -> None:
     s.add_argument("--seed", type=int, default=0, help="initial scene seed")
     s.add_argument("--no-shadows", action="store_true",
                    help="pages start without shadows in the 3-D view (each page can switch them in its Teleop panel); "
-                        "a browser without a GPU draws the view about 2-3x faster without")
+                        "a browser without a GPU acts on the page about 1.5x faster without")
     s.add_argument("--verbose", action="store_true")
     s.set_defaults(fn=cmd_serve)
