@@ -54,3 +54,34 @@ def test_render_writes_both_views(tmp_path):
     for f in files:
         img = cv2.imread(f)
         assert img is not None and img.shape == (96, 96, 3) and img.std() > 5
+
+
+def test_each_group_module_declares_the_commands_it_registers():
+    """`studio CMD` registers only the group modules whose COMMANDS name CMD, so each
+    module's COMMANDS must be exactly the top-level commands its register() adds, and
+    together they must be every command."""
+    import argparse
+    import importlib
+
+    from studio.cli import GROUPS, build_parser
+    from studio.cli.common import SharedGroups
+
+    every = set()
+    for name in GROUPS:
+        p = argparse.ArgumentParser()
+        sub = p.add_subparsers(dest="cmd")
+        m = importlib.import_module(f"studio.cli.{name}")
+        m.register(sub, SharedGroups(sub))
+        assert set(sub.choices) == set(m.COMMANDS), name
+        every |= set(m.COMMANDS)
+    full = build_parser()
+    assert every == set(next(a for a in full._actions if isinstance(a, argparse._SubParsersAction)).choices)
+
+
+def test_commands_without_a_policy_start_without_torch():
+    """`studio objects` and `studio sim` need neither torch nor the policy's configs: the
+    CLI registers only their own group modules (2-3 s of imports saved per call)."""
+    code = ("import sys; from studio.cli import main; rc = main(['objects', 'families']); "
+            "sys.exit(10 + rc if 'torch' in sys.modules else rc)")
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=120)
+    assert p.returncode == 0, (p.returncode, p.stderr[-2000:])

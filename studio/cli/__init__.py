@@ -18,19 +18,26 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 GROUPS = ("objects", "sim", "data", "dataset_tools", "policy", "experiments", "serve")
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
+    """The parser of every command, or only of the group modules that add `command` (a
+    module's ``COMMANDS``): registering derives flags from config dataclasses whose modules
+    import torch and MuJoCo, 2-3 s that `studio objects` or `studio sim` need not wait for."""
     from studio.cli.common import SharedGroups
 
     p = argparse.ArgumentParser(prog="studio", description="EasyInsert Studio")
     sub = p.add_subparsers(dest="cmd", required=True)
     groups = SharedGroups(sub)
-    for name in GROUPS:
-        importlib.import_module(f"studio.cli.{name}").register(sub, groups)
+    modules = [importlib.import_module(f"studio.cli.{name}") for name in GROUPS]
+    wanted = [m for m in modules if command in m.COMMANDS] or modules
+    for m in wanted:
+        m.register(sub, groups)
     return p
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    argv = sys.argv[1:] if argv is None else list(argv)
+    first = next((a for a in argv if not a.startswith("-")), None)     # the command, when given
+    args = build_parser(first).parse_args(argv)
     try:
         return int(args.fn(args) or 0)
     except KeyboardInterrupt:

@@ -120,6 +120,10 @@ def cmd_dataset_export_rerun(a) -> int:
     return 0
 
 
+#: the top-level commands register() adds (studio.cli registers only the modules a command needs)
+COMMANDS = ('collect', 'dataset')
+
+
 def register(sub, groups) -> None:
     from data.collect import CollectConfig
     from data.recipes import Recipe

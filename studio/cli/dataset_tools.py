@@ -227,6 +227,10 @@ def cmd_label(a) -> int:
     return 0
 
 
+#: the top-level commands register() adds (studio.cli registers only the modules a command needs)
+COMMANDS = ('dataset',)
+
+
 def register(sub, groups) -> None:
     from data.collect import CollectConfig
     from data.episode import OUTCOMES

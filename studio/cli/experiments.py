@@ -44,6 +44,10 @@ def cmd_experiment(a) -> int:
     return 0
 
 
+#: the top-level commands register() adds (studio.cli registers only the modules a command needs)
+COMMANDS = ('experiment',)
+
+
 def register(sub, groups) -> None:
     from studio.experiments import EXPERIMENTS
 

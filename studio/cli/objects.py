@@ -103,6 +103,10 @@ def cmd_objects_distance(a) -> int:
     return 0
 
 
+#: the top-level commands register() adds (studio.cli registers only the modules a command needs)
+COMMANDS = ('objects',)
+
+
 def register(sub, groups) -> None:
     s = sub.add_parser("objects", help="list the built-in object library")
     s.add_argument("--json", action="store_true")

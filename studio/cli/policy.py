@@ -290,6 +290,10 @@ def cmd_finetune(a) -> int:
     return 0
 
 
+#: the top-level commands register() adds (studio.cli registers only the modules a command needs)
+COMMANDS = ('collect', 'finetune', 'train', 'eval')
+
+
 def register(sub, groups) -> None:
     from policy.checkpoint import DEFAULT_CHECKPOINT
     from policy.evaluate import SCENE_MODES, EvalConfig

@@ -210,6 +210,10 @@ def cmd_serve(a) -> int:
     os._exit(0)
 
 
+#: the top-level commands register() adds (studio.cli registers only the modules a command needs)
+COMMANDS = ('serve',)
+
+
 def register(sub, groups) -> None:
     s = sub.add_parser("serve", help="the web studio (viser page + REST API)")
     s.add_argument("--host", default="127.0.0.1", help="bind address (non-loopback needs the printed token)")

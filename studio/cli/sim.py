@@ -103,6 +103,10 @@ def cmd_render(a) -> int:
     return 0
 
 
+#: the top-level commands register() adds (studio.cli registers only the modules a command needs)
+COMMANDS = ('sim', 'render')
+
+
 def register(sub, groups) -> None:
     sim = groups.get("sim", "workcell checks")
     s = sim.add_parser("check", help="guided insertion in a freshly randomised scene")
