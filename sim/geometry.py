@@ -123,10 +123,19 @@ def validate_geometry(spec) -> None:
     hole = hole_polygon(spec)
     hb = hole.bounds
     margin = 2.0
-    if hb[0] < -ox / 2 + margin or hb[2] > ox / 2 - margin or hb[1] < -oy / 2 + margin or hb[3] > oy / 2 - margin:
+    # the thinnest wall between the hole's bounds and the block's sides, with 10 µm of slack:
+    # a block of exactly hole + 2 x 2 mm must pass, and the mitred outline of a round corner
+    # grown by the clearance overshoots by a few µm (a 4 mm stadium end: 4.3 µm)
+    wall = min(ox / 2 - max(-hb[0], hb[2]), oy / 2 - max(-hb[1], hb[3]))
+    if wall < margin - 0.01:
         raise ObjectFileError(f"{spec.path} [socket]: field 'outer_mm' = {list(spec.socket.outer_mm)} "
                               f"leaves less than {margin} mm of wall around the hole "
                               f"(hole spans x {hb[0]:.1f}..{hb[2]:.1f}, y {hb[1]:.1f}..{hb[3]:.1f} mm)")
+    if spec.socket.chamfer_mm > 0.8 * wall:
+        raise ObjectFileError(f"{spec.path} [socket]: field 'chamfer_mm' = {spec.socket.chamfer_mm:g} is too wide "
+                              f"for the block: the lead-in would cut through its thinnest wall ({wall:.2f} mm "
+                              f"around the hole; at most 0.8 x that, {0.8 * wall:.2f} mm). Make outer_mm larger "
+                              f"or the chamfer smaller")
     if max(maxx - minx, maxy - miny) > 75.0:
         raise ObjectFileError(f"{where}: the plug is wider than the 75 mm the gripper opens")
     n = spec.symmetry

@@ -24,7 +24,9 @@ SPLITS = ("train", "heldout")
 NAME_RE = re.compile(r"[a-z0-9][a-z0-9-]*")
 PROFILE_KINDS = ("rect", "circle", "polygon", "union")
 #: How much of the plug the fingers hold (mm); the rest protrudes below the fingertips.
+#: A plug too short for that is held by less (`grip_mm`), down to MIN_GRIP_MM.
 GRIP_MM = 10.0
+MIN_GRIP_MM = 3.0
 #: Minimum free plug length below the fingertips beyond the socket depth (mm), so the
 #: fingers never touch the socket top when the plug is fully inserted.
 FINGER_CLEARANCE_MM = 4.0
@@ -247,7 +249,7 @@ def parse_object(text: str, *, path: str = "<string>", split: str = "user") -> O
         raise _err(sw, "field 'clearance_mm' = 0 must be > 0: the plug would be the hole's exact size "
                        "and cannot enter it; use the real gap, e.g. 0.1 for a tight fit")
     depth = _num(sock_t, "depth_mm", sw, lo=2.0, hi=100.0)
-    chamfer = _num(sock_t, "chamfer_mm", sw, lo=0.0, hi=5.0)
+    chamfer = _num(sock_t, "chamfer_mm", sw, lo=0.0, hi=50.0)      # and < depth, < the walls (geometry)
     outer = _vec(sock_t, "outer_mm", sw, 3, lo=1.0, hi=300.0)
     srgba = _vec(sock_t, "rgba", sw, 4, lo=0.0, hi=1.0)
     extra = set(sock_t) - {"clearance_mm", "depth_mm", "chamfer_mm", "outer_mm", "rgba"}
@@ -258,10 +260,12 @@ def parse_object(text: str, *, path: str = "<string>", split: str = "user") -> O
     if outer[2] < depth + 2.0:
         raise _err(sw, f"field 'outer_mm[2]' = {outer[2]} must be at least depth_mm + 2 "
                        f"= {depth + 2.0} (the hole needs a floor)")
-    if length - GRIP_MM < depth + FINGER_CLEARANCE_MM:
+    if length - MIN_GRIP_MM < depth + FINGER_CLEARANCE_MM:
         raise _err(pw, f"field 'length_mm' = {length} is too short: the plug must protrude "
                        f"depth_mm + {FINGER_CLEARANCE_MM:g} = {depth + FINGER_CLEARANCE_MM:g} mm "
-                       f"below the {GRIP_MM:g} mm the fingers hold")
+                       f"below the fingers (so they stay clear of the socket when it is seated) and the "
+                       f"fingers hold at least {MIN_GRIP_MM:g} mm of it: length_mm >= "
+                       f"{depth + FINGER_CLEARANCE_MM + MIN_GRIP_MM:g}")
 
     spec = ObjectSpec(
         name=name, category=category.strip(), symmetry=sym,
@@ -280,6 +284,14 @@ def parse_object(text: str, *, path: str = "<string>", split: str = "user") -> O
             f"plug seats turned so (with {sym}, such an insertion would count as a failure). "
             f"Write symmetry = {found} to silence this note",))
     return spec
+
+
+def grip_mm(spec: ObjectSpec) -> float:
+    """How much of the plug the fingers hold (mm): GRIP_MM, or less for a plug too short to
+    protrude depth_mm + FINGER_CLEARANCE_MM below that (never below MIN_GRIP_MM, which the
+    loader enforces). The plug is part of the hand body, so this only places it."""
+    free = spec.plug.length_mm - spec.socket.depth_mm - FINGER_CLEARANCE_MM
+    return max(MIN_GRIP_MM, min(GRIP_MM, free))
 
 
 def load_object_file(path: str | Path, split: str = "user") -> ObjectSpec:

@@ -12,7 +12,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from sim import geometry, panda
-from sim.objects import GRIP_MM, ObjectSpec
+from sim.objects import ObjectSpec, grip_mm
 
 N_DISTRACTOR_SLOTS = 8
 CAMERA_NAMES = ("wrist_a", "wrist_b")
@@ -138,7 +138,7 @@ def build_mjcf(spec: ObjectSpec, cfg: WorkcellConfig, seed: int = 0, *, arm_only
     plug_pcs = geometry.plug_pieces(spec)
     plug_assets, plug_names = _mesh_assets("plug", plug_pcs)
     L = spec.plug.length_mm / 1000.0
-    tcp_z = panda.FINGERTIP_Z - GRIP_MM / 1000.0 + L
+    tcp_z = panda.FINGERTIP_Z - grip_mm(spec) / 1000.0 + L
     ymax = max(abs(v[:, 1]).max() for v in plug_pcs)
     prgba = _fmt(spec.plug.rgba)
     plug_geoms = "\n".join(

@@ -47,7 +47,9 @@ def test_user_file_by_path():
     (lambda t: t.replace('name = "hex-12"', 'name = "Hex 12!"'), "name"),
     (lambda t: t.replace("outer_mm = [40, 40, 20]", "outer_mm = [14, 40, 20]"), "outer_mm"),
     (lambda t: t.replace("[[6,0],[3,5.196]", "[[6,0],[-3,-5.196],[3,5.196]"), "points_mm"),
-    (lambda t: t.replace("length_mm = 30", "length_mm = 20"), "length_mm"),
+    (lambda t: t.replace("length_mm = 30", "length_mm = 18"), "length_mm"),     # 12 deep + 4 + a 3 mm grip: 19
+    (lambda t: t.replace("outer_mm = [40, 40, 20]", "outer_mm = [20, 40, 20]").replace("chamfer_mm = 1.0", "chamfer_mm = 3"),
+     "chamfer_mm"),                                               # the lead-in would cut through a 3.5 mm wall
     (lambda t: t + "\nbogus = 1\n", "bogus"),
     (lambda t: t.replace("rgba = [0.85, 0.2, 0.2, 1.0]", "rgba = [0.85, 0.2]"), "rgba"),
     (lambda t: "name = [", "TOML"),
@@ -81,6 +83,46 @@ def test_declared_symmetries_that_are_the_profiles_own_get_no_note():
     assert parse_object(BASE).notes == ()
     assert parse_object(ELL_NOTCH).notes == () and parse_object(ELL_NOTCH).symmetry == 1
     assert all(o.notes == () for o in library())
+
+
+SHORT_PIN = """name = "short-pin"
+category = "round"
+symmetry = 0
+[plug]
+profile = { kind = "circle", d_mm = 3 }
+length_mm = 15
+rgba = [0.8, 0.3, 0.1, 1.0]
+[socket]
+clearance_mm = 0.1
+depth_mm = 6
+chamfer_mm = 0.5
+outer_mm = [30, 30, 14]
+rgba = [0.2, 0.2, 0.25, 1.0]
+"""
+
+
+def test_a_plug_too_short_for_the_usual_grip_is_held_by_less_and_inserts():
+    """A 15 mm pin in a 6 mm hole cannot protrude 6 + 4 mm below a 10 mm grip (refused
+    before); the fingers hold 5 mm of it instead, the TCP stays on its tip, and the guided
+    insertion seats it."""
+    from sim.guided import check_object
+    from sim.objects import GRIP_MM, grip_mm
+
+    o = parse_object(SHORT_PIN, path="pin.toml")
+    assert grip_mm(o) == 5.0 and grip_mm(parse_object(BASE)) == GRIP_MM
+    out = check_object(o, 7)
+    assert out["inserted"] and out["depth_mm"] > 5.9, out
+
+
+def test_walls_and_chamfers_at_their_limits():
+    """A block of exactly the hole + 2 x 2 mm of wall loads (a stadium, whose grown round
+    ends overshoot by µm); a chamfer above the old fixed 5 mm loads where the walls take it."""
+    stadium = BASE.replace(BASE[BASE.index("profile = "):BASE.index("\n", BASE.index("profile = "))],
+                           'profile = { kind = "rect", w_mm = 16, h_mm = 8, corner_mm = 4 }').replace(
+        "symmetry = 6", "symmetry = 2").replace("outer_mm = [40, 40, 20]", "outer_mm = [21, 13, 20]")
+    assert parse_object(stadium).socket.outer_mm[:2] == (21.0, 13.0)
+    wide = BASE.replace("chamfer_mm = 1.0", "chamfer_mm = 8").replace("outer_mm = [40, 40, 20]", "outer_mm = [60, 60, 20]")
+    assert parse_object(wide).socket.chamfer_mm == 8.0
 
 
 def test_missing_and_unknown():

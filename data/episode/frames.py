@@ -77,7 +77,7 @@ def _tcp_z_m(meta: EpisodeMeta) -> float | None:
     """Hand-frame z of the plug tip (m) for the episode's object, as sim.scene builds it;
     None when the object cannot be resolved (a stub TOML not in the library)."""
     from sim import panda
-    from sim.objects import GRIP_MM, ObjectFileError, parse_object, resolve_object
+    from sim.objects import ObjectFileError, grip_mm, parse_object, resolve_object
 
     spec = None
     try:
@@ -89,7 +89,7 @@ def _tcp_z_m(meta: EpisodeMeta) -> float | None:
             spec = resolve_object(meta.object_name)
         except (ObjectFileError, ValueError):
             return None
-    return panda.FINGERTIP_Z - GRIP_MM / 1000.0 + spec.plug.length_mm / 1000.0
+    return panda.FINGERTIP_Z - grip_mm(spec) / 1000.0 + spec.plug.length_mm / 1000.0
 
 
 def camera_fovy_deg(meta: EpisodeMeta) -> float:
