@@ -150,7 +150,6 @@ def validate_geometry(spec) -> None:
                     f"{a:g} deg rotation about the plug axis ({100 * diff / g.area:.1f} % of its area)")
 
 
-
 # ------------------------------------------------------------- rotational symmetry
 # A rotation is a symmetry of a profile when the rotated outline stays this close to it
 # (IoU, and Hausdorff distance in mm); it is clearly not one below these. In between the

@@ -19,7 +19,8 @@ import shapely
 from shapely import affinity
 from shapely.geometry import Polygon
 
-from sim.geometry import MAX_ORDER, rotated_about_axis, iou, rotation_is_symmetry, symmetry_order  # noqa: F401 - re-exported
+# iou, symmetry_order and the rest live in sim.geometry (the loader needs them); re-exported here
+from sim.geometry import MAX_ORDER, iou, rotated_about_axis, rotation_is_symmetry, symmetry_order  # noqa: F401
 
 #: Generated profiles at least this similar (aligned IoU) to a held-out one are refused.
 HELDOUT_IOU_LIMIT = 0.9

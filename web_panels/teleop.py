@@ -174,7 +174,7 @@ class TeleopPanel(Panel):
         client.scene.configure_default_lights(enabled=True, cast_shadow=on)
         with self._client_gui_lock, self.view_folder:
             box = client.gui.add_checkbox("Shadows", initial_value=on,
-                                          hint="Off draws the 3-D view much faster in a browser without a GPU")
+                                          hint="Off: page actions about 1.5x faster in a browser without a GPU")
 
         @box.on_update
         def _(ev):
