@@ -6,6 +6,8 @@ rotational symmetry order it has); `FAMILIES` maps family names to them. Around 
 profile, every object draws its own clearance (0.2-1.0 mm), depth, chamfer, plug length,
 housing (30-60 mm wide, 12-30 mm high) and plug and housing colours over the whole hue
 range, sized for the Panda and its gripper like the library (plugs up to ~48 mm across).
+`RANGES` holds these ("standard") and a "wide" universe (each shape scaled 0.3-2.2x,
+gears, fits 0.05-2 mm, sockets 3-35 mm deep, housings with 2 mm walls to 90 mm).
 
 `generate(n, seed, out_dir)` writes n object files. Draw (seed, index, attempt) is
 deterministic; a draw is refused, with its reason in the report, when
@@ -42,6 +44,51 @@ HOUSING_MM = (30.0, 60.0)
 HOUSING_HEIGHT_MM = (12.0, 30.0)
 CLEARANCE_MM = (0.2, 1.0)
 MAX_ATTEMPTS = 60
+
+
+@dataclass(frozen=True)
+class Ranges:
+    """What the generator draws around a family's shape (mm); the defaults are the
+    "standard" universe, which every universe generated before the "wide" one used.
+
+    scale: a log-uniform size factor applied to the family's whole profile ((1, 1) draws
+    nothing, so standard draws stay what they were); min_feature_mm: with scaling, the
+    thinnest part of the profile (shrunk by half of it, it must stay one area);
+    wide_families: also draw the families registered as wide-only (gears).
+    """
+
+    name: str = "standard"
+    reach_mm: float = MAX_REACH_MM
+    min_wall_mm: float = MIN_WALL_MM
+    housing_mm: tuple[float, float] = HOUSING_MM
+    housing_height_mm: tuple[float, float] = HOUSING_HEIGHT_MM
+    clearance_mm: tuple[float, float] = CLEARANCE_MM
+    clearance_log: bool = False
+    depth_mm: tuple[float, float] = (6.0, 20.0)
+    scale: tuple[float, float] = (1.0, 1.0)
+    min_feature_mm: float = 0.0
+    wide_families: bool = False
+
+
+#: The generator's universes (`studio objects generate --ranges NAME`). "wide" spans what
+#: object files users write and the standard universe never drew: pins of ~2 mm to plugs of
+#: ~55 mm, gears and splines to 24 teeth, fits from 0.05 to 2 mm (log-uniform, so tight
+#: fits are as common as loose ones), sockets 3-35 mm deep and housings from barely
+#: enclosing the hole (2 mm walls) to 90 mm.
+RANGES: dict[str, Ranges] = {
+    "standard": Ranges(),
+    "wide": Ranges(name="wide", reach_mm=28.0, min_wall_mm=2.0, housing_mm=(12.0, 90.0),
+                   housing_height_mm=(8.0, 45.0), clearance_mm=(0.05, 2.0), clearance_log=True,
+                   depth_mm=(3.0, 35.0), scale=(0.3, 2.2), min_feature_mm=1.0, wide_families=True),
+}
+
+
+def ranges_named(name: str | Ranges) -> Ranges:
+    if isinstance(name, Ranges):
+        return name
+    if name not in RANGES:
+        raise ValueError(f"unknown ranges {name!r}; known: {sorted(RANGES)}")
+    return RANGES[name]
 #: Seeds of the guided-insertion check a generated file must pass (`studio sim check
 #: --seed 0` is the command's default).
 CHECK_SEEDS = (0,)
@@ -88,6 +135,7 @@ class Family:
     category: str
     params: type          # frozen dataclass: draw(rng) -> params, params.build() -> Draft
     doc: str
+    wide_only: bool = False   # drawn only by Ranges.wide_families universes (or by name)
 
     def draw(self, rng: np.random.Generator):
         return self.params.draw(rng)
@@ -96,9 +144,9 @@ class Family:
 FAMILIES: dict[str, Family] = {}
 
 
-def _family(name: str, category: str):
+def _family(name: str, category: str, wide_only: bool = False):
     def reg(cls):
-        FAMILIES[name] = Family(name, category, cls, " ".join((cls.__doc__ or "").split()))
+        FAMILIES[name] = Family(name, category, cls, " ".join((cls.__doc__ or "").split()), wide_only)
         return cls
     return reg
 
@@ -556,6 +604,50 @@ class OffsetAxis:
         return Draft(_moved(prof, 0.0, (-self.axis_mm[0], -self.axis_mm[1])), 1)
 
 
+@_family("gear", "gear", wide_only=True)
+@dataclass(frozen=True)
+class Gear:
+    """Spur gear or splined shaft with 11-24 teeth (symmetry = teeth); wide universe only
+    (the standard universe's symmetry stops at 10)."""
+    teeth: int
+    r_root_mm: float
+    tooth_h_mm: float
+    tooth_frac: float     # the tooth's share of its pitch angle at the root
+    phase_deg: float
+
+    @staticmethod
+    def draw(rng):
+        return Gear(int(rng.integers(11, 25)), _r(rng.uniform(4, 15), 2), _r(rng.uniform(0.6, 2.5), 2),
+                    _r(rng.uniform(0.35, 0.6), 3), _r(rng.uniform(0, 360), 1))
+
+    def build(self):
+        n, r0, r1 = self.teeth, self.r_root_mm, self.r_root_mm + self.tooth_h_mm
+        w_root = self.tooth_frac * 2 * math.pi / n
+        w_tip = 0.7 * w_root          # flanks lean in, as a spur tooth's do
+        pts = []
+        for k in range(n):
+            c = math.radians(self.phase_deg) + 2 * math.pi * k / n
+            for r, a in ((r0, c - w_root / 2), (r1, c - w_tip / 2), (r1, c + w_tip / 2), (r0, c + w_root / 2)):
+                pts.append([_r(r * math.cos(a)), _r(r * math.sin(a))])
+        return Draft(_poly(pts), n)
+
+
+def _scaled(profile: dict, k: float) -> dict:
+    """The profile with every length (the *_mm fields, parts included) multiplied by k."""
+    def mul(v):
+        return [mul(x) for x in v] if isinstance(v, (list, tuple)) else _r(float(v) * k)
+
+    out = {}
+    for key, v in profile.items():
+        if key == "parts":
+            out[key] = [_scaled(p, k) for p in v]
+        elif key.endswith("_mm"):
+            out[key] = mul(v)
+        else:
+            out[key] = v
+    return out
+
+
 def _moved(profile: dict, deg: float, shift=(0.0, 0.0)) -> dict:
     """The profile rotated by deg about the plug axis, then shifted (mm): composes with
     the profile's own angle_deg / center_mm (rotate, then translate, as sim.geometry)."""
@@ -589,18 +681,19 @@ class ObjectParams:
     socket_rgba: tuple[float, float, float, float]
 
     @staticmethod
-    def draw(rng, hole_bounds_mm: tuple[float, float, float, float], clearance_mm: float):
-        """Housing sized to leave at least MIN_WALL_MM around the hole (None if no 60 mm
-        housing does)."""
+    def draw(rng, hole_bounds_mm: tuple[float, float, float, float], clearance_mm: float,
+             ranges: Ranges = RANGES["standard"]):
+        """Housing sized to leave at least ranges.min_wall_mm around the hole (None if no
+        housing of the largest size does)."""
         minx, miny, maxx, maxy = hole_bounds_mm
-        need_x = 2 * max(-minx, maxx) + 2 * MIN_WALL_MM
-        need_y = 2 * max(-miny, maxy) + 2 * MIN_WALL_MM
-        if max(need_x, need_y) > HOUSING_MM[1]:
+        need_x = 2 * max(-minx, maxx) + 2 * ranges.min_wall_mm
+        need_y = 2 * max(-miny, maxy) + 2 * ranges.min_wall_mm
+        if max(need_x, need_y) > ranges.housing_mm[1]:
             return None
-        ox = max(rng.uniform(*HOUSING_MM), math.ceil(need_x))
-        oy = max(rng.uniform(*HOUSING_MM), math.ceil(need_y))
-        oz = rng.uniform(*HOUSING_HEIGHT_MM)
-        depth = rng.uniform(6.0, min(20.0, oz - 3.0))
+        ox = max(rng.uniform(*ranges.housing_mm), math.ceil(need_x))
+        oy = max(rng.uniform(*ranges.housing_mm), math.ceil(need_y))
+        oz = rng.uniform(*ranges.housing_height_mm)
+        depth = rng.uniform(ranges.depth_mm[0], min(ranges.depth_mm[1], oz - 3.0))
         chamfer = 0.0 if rng.random() < 0.1 else rng.uniform(0.3, min(1.5, depth / 3))
         length = min(60.0, max(25.0, rng.uniform(depth + 16, depth + 30)))
         plug = _colour(rng, (0.35, 1.0), (0.35, 1.0))
@@ -676,24 +769,36 @@ def object_name(seed: int, index: int, family: str) -> str:
     return f"gen-{seed}-{index:05d}-{family}"
 
 
-def draw_object(seed: int, index: int, attempt: int = 0, families: list[str] | None = None) -> Drawn:
+def default_families(ranges: Ranges) -> list[str]:
+    """The families a universe draws from when none are named (in registration order,
+    which the draws depend on)."""
+    return [n for n, f in FAMILIES.items() if ranges.wide_families or not f.wide_only]
+
+
+def draw_object(seed: int, index: int, attempt: int = 0, families: list[str] | None = None,
+                ranges: str | Ranges = "standard") -> Drawn:
     """Draw object `index` of universe `seed` (attempt k replaces a refused attempt k-1).
 
-    Deterministic in (seed, index, attempt, families). Checks everything but the guided
-    insertion: symmetry, the held-out distance, the housing, and the file's validation.
+    Deterministic in (seed, index, attempt, families, ranges). Checks everything but the
+    guided insertion: symmetry, the held-out distance, the housing, and the file's validation.
     """
     from sim.geometry import hole_polygon, profile_polygon
     from sim.objects import parse_object, parse_profile
     from sim.shape_distance import HELDOUT_IOU_LIMIT, nearest_heldout, symmetry_order
 
-    names = list(FAMILIES) if not families else list(families)
+    rg = ranges_named(ranges)
+    names = default_families(rg) if not families else list(families)
     rng = np.random.default_rng([seed, index, attempt])
     fam = FAMILIES[names[int(rng.integers(len(names)))]]
     name = object_name(seed, index, fam.name)
     p = fam.draw(rng)
     draft = p.build()
+    k = 1.0
+    if rg.scale != (1.0, 1.0):   # drawn only when scaling, so standard draws keep their stream
+        k = _r(math.exp(rng.uniform(math.log(rg.scale[0]), math.log(rg.scale[1]))), 3)
     deg = float(rng.uniform(0, 360)) if rng.random() < 0.25 else 0.0
-    profile = _moved(draft.profile, _r(deg, 1)) if deg else draft.profile
+    profile = _scaled(draft.profile, k) if k != 1.0 else draft.profile
+    profile = _moved(profile, _r(deg, 1)) if deg else profile
     try:
         g = profile_polygon(parse_profile(profile, "profile"))
     except ObjectFileError as e:
@@ -701,8 +806,13 @@ def draw_object(seed: int, index: int, attempt: int = 0, families: list[str] | N
     if not isinstance(g, Polygon) or not g.is_valid or g.is_empty or len(g.interiors):
         return Drawn(fam.name, name, None, "profile is not one simple area")
     reach = max(abs(c) for c in g.bounds)
-    if reach > MAX_REACH_MM:
-        return Drawn(fam.name, name, None, f"reaches {reach:.1f} mm from the axis (> {MAX_REACH_MM:g})")
+    if reach > rg.reach_mm:
+        return Drawn(fam.name, name, None, f"reaches {reach:.1f} mm from the axis (> {rg.reach_mm:g})")
+    if rg.min_feature_mm:
+        core = g.buffer(-rg.min_feature_mm / 2)
+        if core.is_empty or not isinstance(core, Polygon):
+            return Drawn(fam.name, name, None, f"a part is thinner than {rg.min_feature_mm:g} mm "
+                                               f"(scaled by {k:g})")
     found = symmetry_order(g)
     if found is None:
         return Drawn(fam.name, name, None, "ambiguous symmetry (a feature too small to tell)")
@@ -711,20 +821,24 @@ def draw_object(seed: int, index: int, attempt: int = 0, families: list[str] | N
     sym = found
     near, v = nearest_heldout(g, sym)
     base = Drawn(fam.name, name, None, None, sym, near, round(v, 4),
-                 {"shape": _jsonable(p), "angle_deg": _r(deg, 1)})
+                 {"shape": _jsonable(p), "angle_deg": _r(deg, 1), **({"scale": k} if k != 1.0 else {})})
     if v >= HELDOUT_IOU_LIMIT:
         base.reason = f"too close to held-out '{near}' (aligned IoU {v:.3f} >= {HELDOUT_IOU_LIMIT})"
         return base
-    clearance = _r(rng.uniform(*CLEARANCE_MM), 2)
+    lo, hi = rg.clearance_mm
+    clearance = _r(math.exp(rng.uniform(math.log(lo), math.log(hi))) if rg.clearance_log
+                   else rng.uniform(lo, hi), 2)
     hole = g.buffer(clearance, join_style="mitre", mitre_limit=10.0)
     if symmetry_order(hole) != sym:
         base.reason = f"the {clearance} mm clearance fills the features (the hole's symmetry is not {sym})"
         return base
-    op = ObjectParams.draw(rng, hole.bounds, clearance)
+    op = ObjectParams.draw(rng, hole.bounds, clearance, rg)
     if op is None:
-        base.reason = "the hole does not fit a 60 mm housing"
+        base.reason = f"the hole does not fit a {rg.housing_mm[1]:g} mm housing"
         return base
     desc = f"family {fam.name}, universe seed {seed}, index {index}, attempt {attempt}"
+    if rg.name != "standard":
+        desc += f", ranges {rg.name}"
     text = object_toml(name, fam.category, sym, profile, op, desc)
     try:
         spec = parse_object(text, path=f"{name}.toml")
@@ -746,7 +860,8 @@ def guided_check(spec, seed: int = 0) -> dict:
 
 def generate(n: int, seed: int, out_dir: str | Path, families: list[str] | None = None,
              check: bool = True, *, check_seeds: tuple[int, ...] = CHECK_SEEDS,
-             progress: Callable[[int, int, dict], None] | None = None) -> list[dict]:
+             progress: Callable[[int, int, dict], None] | None = None,
+             ranges: str | Ranges = "standard") -> list[dict]:
     """Write n valid object files `<out_dir>/<name>.toml` (and `generate.json`, the report).
 
     Object i is the first attempt of (seed, i) that passes every check (`draw_object`;
@@ -767,13 +882,14 @@ def generate(n: int, seed: int, out_dir: str | Path, families: list[str] | None 
         bad = [f for f in families if f not in FAMILIES]
         if bad or not families:
             raise ValueError(f"unknown famil{'y' if len(bad) == 1 else 'ies'} {bad}; known: {sorted(FAMILIES)}")
+    rg = ranges_named(ranges)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     rows: list[dict] = []
     t0 = time.time()
     for i in range(n):
         for attempt in range(MAX_ATTEMPTS):
-            d = draw_object(seed, i, attempt, families)
+            d = draw_object(seed, i, attempt, families, rg)
             row = {"index": i, "attempt": attempt, "family": d.family, "name": d.name,
                    "symmetry": d.symmetry, "nearest_heldout": d.nearest_heldout,
                    "heldout_iou": d.heldout_iou}
@@ -806,7 +922,8 @@ def generate(n: int, seed: int, out_dir: str | Path, families: list[str] | None 
                                f"(last: {rows[-1].get('reason')})")
         if progress is not None:
             progress(i + 1, n, rows[-1])
-    summary = {"n": n, "seed": seed, "families": families or sorted(FAMILIES), "check": check,
+    summary = {"n": n, "seed": seed, "ranges": rg.name, "families": families or sorted(default_families(rg)),
+               "check": check,
                "check_seeds": list(check_seeds) if check else [], "wall_s": round(time.time() - t0, 1),
                "written": sum(r["status"] == "written" for r in rows),
                "kept": sum(r["status"] == "exists" for r in rows),
@@ -817,5 +934,5 @@ def generate(n: int, seed: int, out_dir: str | Path, families: list[str] | None 
 
 def families_table() -> list[dict]:
     """name, category, parameters and summary of every family (docs, `--list-families`)."""
-    return [{"name": f.name, "category": f.category, "params": [x.name for x in fields(f.params)], "doc": f.doc}
-            for f in FAMILIES.values()]
+    return [{"name": f.name, "category": f.category, "params": [x.name for x in fields(f.params)], "doc": f.doc,
+             "wide_only": f.wide_only} for f in FAMILIES.values()]

@@ -20,8 +20,11 @@ def cmd_objects(a) -> int:
 
 def cmd_objects_generate(a) -> int:
     """Write --n procedural object files into --out (sim.procedural.generate)."""
-    from sim.procedural import FAMILIES, generate
+    from sim.procedural import FAMILIES, RANGES, generate
     from studio.cli.common import die, print_json
+
+    if a.ranges not in RANGES:
+        die(f"--ranges: unknown {a.ranges!r}; known: {', '.join(RANGES)}")
 
     fams = [f.strip() for f in a.families.split(",") if f.strip()] if a.families else None
     if fams:
@@ -43,14 +46,14 @@ def cmd_objects_generate(a) -> int:
 
     try:
         rows = generate(a.n, a.seed, a.out, fams, check=check, check_seeds=seeds or (0,),
-                        progress=progress)
+                        progress=progress, ranges=a.ranges)
     except (ValueError, FileExistsError, RuntimeError) as e:
         die(str(e))
     written = [r for r in rows if r["status"] in ("written", "exists")]
     rejected = [r for r in rows if r["status"] == "rejected"]
     for r in rejected:
         print(f"rejected {r['name']} (attempt {r['attempt']}): {r['reason']}", file=sys.stderr)
-    summary = {"out": a.out, "n": a.n, "seed": a.seed, "written": len(written), "rejected": len(rejected),
+    summary = {"out": a.out, "n": a.n, "seed": a.seed, "ranges": a.ranges, "written": len(written), "rejected": len(rejected),
                "check": check, "report": str(Path(a.out) / "generate.json"),
                "files": [r["file"] for r in written]}
     if a.json:
@@ -69,7 +72,7 @@ def cmd_objects_families(a) -> int:
         print(json.dumps(rows))
     else:
         for r in rows:
-            print(f"{r['name']:16s} {r['category']:10s} {r['doc']}")
+            print(f"{r['name']:16s} {r['category']:10s} {'(wide only) ' if r['wide_only'] else ''}{r['doc']}")
     return 0
 
 
@@ -120,6 +123,9 @@ def register(sub, groups) -> None:
     g.add_argument("--out", required=True, help="directory for <name>.toml and generate.json")
     g.add_argument("--families", default=None, help="comma-separated family names (default: all; "
                    "see `studio objects families`)")
+    g.add_argument("--ranges", default="standard", help="the universe's sizes, fits and housings: "
+                   "standard (the issue's ranges; every earlier universe) or wide (pins of ~2 mm to "
+                   "~55 mm plugs, gears, fits 0.05-2 mm, sockets 3-35 mm deep; sim.procedural.RANGES)")
     g.add_argument("--no-check", action="store_true", help="skip the guided-insertion check")
     g.add_argument("--check-seeds", default="0", help="scene seeds of the guided check (default: 0)")
     g.add_argument("--json", action="store_true", help="print a JSON summary as the last line")
