@@ -14,7 +14,7 @@ from shapely.geometry import Point, box
 
 from sim.geometry import profile_polygon
 from sim.objects import library, load_object_file, parse_object
-from sim.procedural import FAMILIES, draw_object, generate
+from sim.procedural import FAMILIES, RANGES, draw_object, generate
 from sim.shape_distance import aligned_iou, heldout_clash, iou, nearest_heldout, symmetry_order
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -214,3 +214,53 @@ def test_cli_objects_generate(tmp_path):
                         "--out", str(tmp_path / "y"), "--families", "blob"],
                        capture_output=True, text=True, cwd=ROOT, env=env, timeout=120)
     assert p.returncode == 2 and "unknown" in p.stderr
+
+
+def test_standard_draws_are_the_ones_every_earlier_universe_holds():
+    """A golden of the standard universe's first draws (validation seed 2000): adding the
+    wide ranges and the wide-only gear family must not change any earlier universe, or a
+    rerun of an old recipe would refuse its own files (FileExistsError) or train on others."""
+    import hashlib
+
+    h = hashlib.sha256()
+    for i in range(6):
+        d = draw_object(2000, i, 0)
+        h.update((d.text or d.reason).encode())
+    assert h.hexdigest() == "970f577c0ae8f494dc946be7a38ab2b553223e43f321016001f003ced51256e2"
+    from sim.procedural import default_families
+    assert "gear" not in default_families(RANGES["standard"]) and "gear" in default_families(RANGES["wide"])
+
+
+def test_wide_universe_spans_what_the_standard_one_never_draws():
+    """120 wide draws (no simulation): every file loads, and together they reach pins under
+    4 mm and plugs over 40 mm across, fits under 0.1 mm and over 1.5 mm, sockets under 5 mm
+    and over 25 mm deep, symmetry orders above 10, and 2-3 mm walls; none beyond the ranges."""
+    rg = RANGES["wide"]
+    specs = [parse_object(d.text) for i in range(120) for d in [draw_object(7, i, 0, None, "wide")] if d.text]
+    assert len(specs) >= 100
+    span = [max(b[2] - b[0], b[3] - b[1]) for s in specs for b in [profile_polygon(s.plug.profile).bounds]]
+    clear = [s.socket.clearance_mm for s in specs]
+    depth = [s.socket.depth_mm for s in specs]
+    assert min(span) < 4 and max(span) > 40
+    assert min(clear) < 0.1 and max(clear) > 1.5 and all(rg.clearance_mm[0] <= c <= rg.clearance_mm[1] for c in clear)
+    assert min(depth) < 5 and max(depth) > 25 and all(rg.depth_mm[0] <= d <= rg.depth_mm[1] for d in depth)
+    assert max(s.symmetry for s in specs) > 10
+    assert all(max(s.socket.outer_mm[:2]) <= rg.housing_mm[1] for s in specs)
+    walls = [(min(s.socket.outer_mm[:2]) - max(span_i, 0)) / 2 for s, span_i in zip(specs, span)]
+    assert min(walls) < 3.5
+
+
+def test_wide_gear_inserts_and_bad_ranges_are_refused(tmp_path):
+    """A wide-universe gear passes the real guided insertion; an unknown --ranges is an
+    error naming the known ones, in the library and on the CLI, and writes nothing."""
+    rows = generate(1, 3, tmp_path, families=["gear"], check=True, ranges="wide")
+    done = [r for r in rows if r["status"] == "written"]
+    assert len(done) == 1 and done[0]["checks"][0]["inserted"] is True
+    assert load_object_file(done[0]["file"]).symmetry >= 11
+    with pytest.raises(ValueError, match="unknown ranges 'huge'.*standard.*wide"):
+        generate(1, 0, tmp_path / "x", ranges="huge")
+    p = subprocess.run([sys.executable, "-m", "studio.cli", "objects", "generate", "--n", "1", "--seed", "4",
+                        "--out", str(tmp_path / "y"), "--ranges", "huge"],
+                       capture_output=True, text=True, cwd=ROOT, env=dict(os.environ, MUJOCO_GL="egl"), timeout=120)
+    assert p.returncode == 2 and "--ranges" in p.stderr and "wide" in p.stderr
+    assert not (tmp_path / "x").exists() and not (tmp_path / "y").exists()
