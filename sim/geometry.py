@@ -98,7 +98,11 @@ def validate_geometry(spec) -> None:
         raise ObjectFileError(f"{where}: union parts must overlap or touch into one piece "
                               f"(got {len(getattr(g, 'geoms', []))} separate pieces)")
     if len(g.interiors):
-        raise ObjectFileError(f"{where}: the profile must have no holes")
+        raise ObjectFileError(
+            f"{where}: the profile must have no holes ({len(g.interiors)} found): a plug with a hole "
+            f"through it would need a post standing in the socket's hole, which the socket builder does "
+            f"not make. Give the outline only (a ring-shaped part inserts by its outer wall), or join "
+            f"the parts with a web that leaves no enclosed gap")
     # The plug axis (0, 0) may lie outside the material (SPEC §3: an L held at its notch):
     # the TCP is a frame on the gripper, and success is judged against the seated pose.
     n_vert = len(g.exterior.coords) - 1

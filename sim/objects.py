@@ -261,11 +261,11 @@ def parse_object(text: str, *, path: str = "<string>", split: str = "user") -> O
         raise _err(sw, f"field 'outer_mm[2]' = {outer[2]} must be at least depth_mm + 2 "
                        f"= {depth + 2.0} (the hole needs a floor)")
     if length - MIN_GRIP_MM < depth + FINGER_CLEARANCE_MM:
-        raise _err(pw, f"field 'length_mm' = {length} is too short: the plug must protrude "
-                       f"depth_mm + {FINGER_CLEARANCE_MM:g} = {depth + FINGER_CLEARANCE_MM:g} mm "
-                       f"below the fingers (so they stay clear of the socket when it is seated) and the "
-                       f"fingers hold at least {MIN_GRIP_MM:g} mm of it: length_mm >= "
-                       f"{depth + FINGER_CLEARANCE_MM + MIN_GRIP_MM:g}")
+        raise _err(pw, f"field 'length_mm' = {length} is too short: it must be at least depth_mm + "
+                       f"{FINGER_CLEARANCE_MM + MIN_GRIP_MM:g} = {depth + FINGER_CLEARANCE_MM + MIN_GRIP_MM:g} "
+                       f"(the plug protrudes depth_mm + {FINGER_CLEARANCE_MM:g} mm below the fingers, so they "
+                       f"stay clear of the socket when it is seated, and the fingers hold at least "
+                       f"{MIN_GRIP_MM:g} mm of it)")
 
     spec = ObjectSpec(
         name=name, category=category.strip(), symmetry=sym,

@@ -47,7 +47,14 @@ def test_user_file_by_path():
     (lambda t: t.replace('name = "hex-12"', 'name = "Hex 12!"'), "name"),
     (lambda t: t.replace("outer_mm = [40, 40, 20]", "outer_mm = [14, 40, 20]"), "outer_mm"),
     (lambda t: t.replace("[[6,0],[3,5.196]", "[[6,0],[-3,-5.196],[3,5.196]"), "points_mm"),
-    (lambda t: t.replace("length_mm = 30", "length_mm = 18"), "length_mm"),     # 12 deep + 4 + a 3 mm grip: 19
+    (lambda t: t.replace("length_mm = 30", "length_mm = 18"),                   # 12 deep + 4 + a 3 mm grip: 19
+     "'length_mm' = 18.0 is too short: it must be at least depth_mm + 7 = 19"),   # the fix first (an author's ask)
+    (lambda t: t.replace(t[t.index("profile = {"):t.index("\n", t.index("profile = {"))],
+                         'profile = { kind = "union", parts = [{ kind = "rect", w_mm = 12, h_mm = 2, center_mm = [0, 5] }, '
+                         '{ kind = "rect", w_mm = 12, h_mm = 2, center_mm = [0, -5] }, '
+                         '{ kind = "rect", w_mm = 2, h_mm = 12, center_mm = [5, 0] }, '
+                         '{ kind = "rect", w_mm = 2, h_mm = 12, center_mm = [-5, 0] }] }').replace("symmetry = 6", "symmetry = 4"),
+     "no holes (1 found): a plug with a hole through it would need a post"),     # a square frame
     (lambda t: t.replace("outer_mm = [40, 40, 20]", "outer_mm = [20, 40, 20]").replace("chamfer_mm = 1.0", "chamfer_mm = 3"),
      "chamfer_mm"),                                               # the lead-in would cut through a 3.5 mm wall
     (lambda t: t + "\nbogus = 1\n", "bogus"),
