@@ -367,7 +367,8 @@ def _scene(app: StudioApp, call) -> APIRouter:
     @r.get("/api/scene")
     def get_scene() -> dict:
         s = app.snapshot()
-        return _jsonable({k: s.get(k) for k in ("object", "seed", "symmetry", "socket_pose", "n_distractors", "goal")})
+        return _jsonable({k: s.get(k) for k in ("object", "seed", "symmetry", "object_notes", "socket_pose",
+                                                "n_distractors", "goal")})
 
     @r.post("/api/scene", responses=errors(400, 404, 409, 422))
     def post_scene(req: SceneReq) -> dict:

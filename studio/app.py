@@ -473,6 +473,8 @@ class StudioApp:
         d = self.driver
         snap = {
             "object": self.spec.name, "symmetry": wc.symmetry, "seed": self.scene_seed,
+            # what the loader changed in the object file (e.g. a symmetry raised to the profile's)
+            "object_notes": list(self.spec.notes),
             "t_sim": round(float(wc.data.time), 4), "tcp_pose": [round(float(x), 6) for x in p],
             "p_cmd": [round(float(x), 6) for x in wc.p_cmd],
             "socket_pose": [round(float(x), 6) for x in wc.socket_pose],

@@ -23,6 +23,7 @@ def goal_dict(g) -> dict | None:
 def scene_dict(app) -> dict:
     wc = app.wc
     return {"object": app.spec.name, "split": app.spec.split, "symmetry": wc.symmetry,
+            "object_notes": list(app.spec.notes),
             "seed": app.scene_seed, "socket_pose": [float(x) for x in wc.socket_pose],
             "n_distractors": wc.n_distractors, "clearance_mm": wc.spec.socket.clearance_mm,
             "depth_mm": wc.spec.socket.depth_mm, "goal": goal_dict(app.goal)}

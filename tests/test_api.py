@@ -70,7 +70,12 @@ def test_objects_and_scene(api):
 
     s = api.post("/api/scene", json={"object": "hex-12", "seed": 3}).json()
     assert s["object"] == "hex-12" and s["seed"] == 3 and s["symmetry"] == 6
-    assert api.get("/api/scene").json()["object"] == "hex-12"
+    assert api.get("/api/scene").json()["object"] == "hex-12" and s["object_notes"] == []
+    # the loader's note on a file it changed travels with the scene, so the page can show it
+    s3 = api.post("/api/scene", json={"object": "hex-12-as-3", "seed": 3}).json()
+    assert s3["symmetry"] == 6 and "symmetry = 6" in s3["object_notes"][0]
+    assert api.get("/api/scene").json()["object_notes"] == s3["object_notes"]
+    api.post("/api/scene", json={"object": "hex-12", "seed": 3})
     s2 = api.post("/api/scene", json={}).json()          # next seed, same object
     assert s2["seed"] == 4 and s2["socket_pose"] != s["socket_pose"]
     assert api.post("/api/scene/distractors", json={"n": 2}).json()["n_distractors"] == 2

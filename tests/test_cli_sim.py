@@ -38,6 +38,16 @@ def test_sim_check_notes_a_symmetry_raised_to_the_profiles_own(tmp_path):
     p = run("sim", "check", "--object", str(f), "--seed", "7", "--json")
     assert json.loads(p.stdout.strip().splitlines()[-1])["inserted"] is True
     assert "studio: note:" in p.stderr and "symmetry = 6" in p.stderr
+    # the same note where a folder of files is loaded (it used to show only for single files)
+    (tmp_path / "objs").mkdir()
+    (tmp_path / "objs" / "hex-as-2.toml").write_text(f.read_text().replace('name = "hex-12"', 'name = "hex-as-2"'))
+    p = run("objects", "distance", str(tmp_path / "objs"))
+    assert "studio: note:" in p.stderr and "symmetry = 6" in p.stderr
+    # a broken file in a collection's folder: refused before any unit runs, nothing written
+    (tmp_path / "objs" / "broken.toml").write_text(EXAMPLE.read_text().replace("depth_mm = 12\n", ""))
+    p = run("collect", "dataset", "--objects", str(tmp_path / "objs"), "--out", str(tmp_path / "ds"), check=False)
+    assert p.returncode == 2 and "broken.toml" in p.stderr and "depth_mm" in p.stderr
+    assert not (tmp_path / "ds").exists()
 
 
 def test_sim_check_broken_file_names_field(tmp_path):

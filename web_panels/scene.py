@@ -81,4 +81,6 @@ class ScenePanel(Panel):
         md = (f"**{snap['object']}** (symmetry {snap['symmetry']}), seed {snap['seed']}  \n"
               f"socket at ({mm(s[0])}, {mm(s[1])}) mm, top {mm(s[2])} mm, yaw {deg(s[3])}°  \n"
               f"{snap['n_distractors']} distractors")
+        for note in snap.get("object_notes") or ():     # what the loader changed in the file
+            md += f"  \n⚠ {note}"
         self.set_if_changed(self.info, "content", md)

@@ -7,7 +7,7 @@ import sys
 import time
 from pathlib import Path
 
-from studio.cli.common import config_arg, die, number, progress_bar, resolve, run_units, stop_on_signals
+from studio.cli.common import config_arg, die, expand, number, progress_bar, resolve, run_units, stop_on_signals
 
 
 def cmd_collect(a) -> int:
@@ -73,6 +73,7 @@ def cmd_collect_dataset(a) -> int:
     from studio.cli.policy import workers_check
 
     workers_check(a)
+    expand(a.objects)   # a bad file is an error before any unit runs; the loader's notes on stderr
     return run_units("dataset", lambda cb, stop: build(r, a.out, progress=cb, cancel=stop, workers=a.workers,
                                                        address=a.ray_address))
 

@@ -79,19 +79,14 @@ def cmd_objects_families(a) -> int:
 def cmd_objects_distance(a) -> int:
     """Nearest held-out object of each given object, and each held-out object's nearest
     among them (aligned IoU, sim.shape_distance)."""
-    from sim.objects import ObjectFileError, load_object_file
     from sim.shape_distance import heldout_neighbours_report, nearest_heldout_report
-    from studio.cli.common import command_line, die, resolve, write_json
+    from studio.cli.common import command_line, die, expand, resolve, write_json
 
     specs = []
     for item in a.objects:
         p = Path(item)
         if p.is_dir():
-            for f in sorted(p.glob("*.toml")):
-                try:
-                    specs.append(load_object_file(f))
-                except ObjectFileError as e:
-                    die(str(e))
+            specs += expand(item)       # every *.toml, the loader's notes on stderr
         else:
             specs.append(resolve(item))
     if not specs:
