@@ -21,6 +21,10 @@ Checks (thresholds in `QualityConfig`):
     contact_without_motion  contact for at least `stuck_s` while the TCP moved less than
                             `stuck_mm` / `stuck_deg`: a plug pressed still (no information)
     too_short               fewer than max(`min_samples`, `min_duration_s` * hz) samples
+    mixed_symmetry          (across episodes) one object's episodes recorded with different
+                            symmetry orders: their Δψ labels are folded with different periods,
+                            so one set contradicts the other (e.g. an object file edited between
+                            collections); the episodes of the less common order(s) are flagged
 """
 from __future__ import annotations
 
@@ -39,7 +43,7 @@ from .episode import SAMPLE_TOPICS, EpisodeReader, t_to_ns
 from .index import DatasetIndex, check_dataset_dir
 
 CHECKS = ("duplicate_frames", "frozen_frames", "outside_region", "timestamps_out_of_order",
-          "contact_without_motion", "too_short")
+          "contact_without_motion", "too_short", "mixed_symmetry")
 
 
 @dataclass(frozen=True)
@@ -266,6 +270,32 @@ def check_dataset(dir, cfg: QualityConfig | None = None) -> list[Flag]:
         flags.append(Flag("unreadable", "", rel, [], p, [f"studio dataset stats {shlex.quote(str(dir))}"]))
     for row in rows:
         flags.extend(check_episode(row, dir, cfg))
+    flags.extend(mixed_symmetry_flags(rows, dir))
+    return flags
+
+
+def mixed_symmetry_flags(rows, dir) -> list[Flag]:
+    """One flag per episode whose symmetry order is not its object's most common one (at a
+    tie, every episode of that object is flagged: which order is right is not knowable here)."""
+    by_obj: dict[str, dict[int, list]] = {}
+    for row in rows:
+        by_obj.setdefault(row.object, {}).setdefault(int(row.symmetry), []).append(row)
+    flags = []
+    for obj, orders in sorted(by_obj.items()):
+        if len(orders) < 2:
+            continue
+        counts = {k: len(v) for k, v in orders.items()}
+        top = max(counts.values())
+        keep = [k for k, c in counts.items() if c == top]
+        said = ", ".join(f"{k} ({c} episode{'s' * (c != 1)})" for k, c in sorted(counts.items()))
+        for k, eps in sorted(orders.items()):
+            if len(keep) == 1 and k == keep[0]:
+                continue
+            for row in eps:
+                flags.append(Flag("mixed_symmetry", row.episode_id, row.relpath, [],
+                                  f"object {obj!r} has episodes with symmetry {said}; this one's Δψ labels are "
+                                  f"folded with period {'none (round)' if k == 0 else f'{360 / k:g} deg'}",
+                                  curation_commands(dir, row.episode_id)))
     return flags
 
 

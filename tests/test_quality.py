@@ -35,8 +35,8 @@ def sweep_pose(i: int) -> np.ndarray:
 
 
 def write(root, name, n, *, kind="sweep", hz=10.0, pose=sweep_pose, image=img, contact=lambda i: False,
-          times=None):
-    meta = EpisodeMeta(object_name="usb-a", symmetry=2, kind=kind, p_goal=GOAL, T_world_socket=SOCKET, hz=hz,
+          times=None, object_name="usb-a", symmetry=2):
+    meta = EpisodeMeta(object_name=object_name, symmetry=symmetry, kind=kind, p_goal=GOAL, T_world_socket=SOCKET, hz=hz,
                        image_size=(H, W))
     with EpisodeWriter(root / f"{name}.mcap", meta) as w:
         for i in range(n):
@@ -72,7 +72,7 @@ def seeded(tmp_path):
     ids["short"] = write(tmp_path, "short", 3)
     # t_sim going back at message 3 (the writer refuses this; a raw mcap writer does not)
     from test_data_format import make_meta, write_raw_episode
-    m = make_meta(hz=10.0, p_goal=[0.5, 0.0, 0.04, 0.0], T_world_socket=[0.5, 0.0, 0.03, 0.0], symmetry=0,
+    m = make_meta(hz=10.0, p_goal=[0.5, 0.0, 0.04, 0.0], T_world_socket=[0.5, 0.0, 0.03, 0.0], symmetry=0, object_name="round-5",
                   image_size=(H, W))
     write_raw_episode(tmp_path / "backwards.mcap", m, [0.0, 0.1, 0.2, 0.15, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 1.0])
     ids["backwards"] = m.episode_id
@@ -116,6 +116,20 @@ def test_each_seeded_defect_is_flagged_with_its_frames(seeded):
                               f"studio dataset delete {root} {f.episode_id}"]
     json.dumps([f.to_dict() for f in flags])
     assert ranges([1, 2, 3, 7, 9, 10]) == "1-3, 7, 9-10"
+
+
+def test_one_objects_episodes_with_different_symmetries_are_flagged(tmp_path):
+    """Two usb-a episodes at symmetry 2, one at 4 (its file edited between collections):
+    the odd one is flagged, naming both orders; a tie flags both; other objects are not."""
+    write(tmp_path, "a", 30)
+    write(tmp_path, "b", 30)
+    odd = write(tmp_path, "c", 30, symmetry=4)
+    write(tmp_path, "d", 30, object_name="hex", symmetry=6)
+    fs = [f for f in check_dataset(tmp_path) if f.check == "mixed_symmetry"]
+    assert [f.episode_id for f in fs] == [odd], [str(f) for f in fs]
+    assert "symmetry 2 (2 episodes), 4 (1 episode)" in fs[0].detail and "90 deg" in fs[0].detail
+    write(tmp_path, "e", 30, symmetry=4)
+    assert len([f for f in check_dataset(tmp_path) if f.check == "mixed_symmetry"]) == 4
 
 
 def test_flag_commands_run_and_deleted_episodes_are_not_checked(seeded, capsys):
