@@ -25,8 +25,8 @@ ev() {  # ev NAME CKPT OBJECTS TRIALS SEED
 }
 for s in 0 1 2; do ev wideval_u5_s$s checkpoints/generalist.safetensors $R/objects_val 5 $s; done
 echo "u5 wide val done $(date)"
-$S collect dataset --objects $R/objects_train_all --scenes 1 --sweep 300 --wiggle 150 --out $R/d_wide --seed 41 "${RAND[@]}" "${W[@]}"
-$S collect dataset --objects $R/objects_train_all --scenes 1 --sweep 0 --wiggle 80 --wiggle-rub-power 1 --wiggle-lift-to-move --out $R/d_wide_topface --seed 42 "${RAND[@]}" "${W[@]}"
+$S collect dataset --objects $R/objects_train_all --scenes 1 --sweep 300 --wiggle 150 --out $R/d_wide --seed 41 "${RAND[@]}" "${W[@]}" || echo "collection rc $? (units whose goal registration failed are listed above; the rest is kept)"
+$S collect dataset --objects $R/objects_train_all --scenes 1 --sweep 0 --wiggle 80 --wiggle-rub-power 1 --wiggle-lift-to-move --out $R/d_wide_topface --seed 42 "${RAND[@]}" "${W[@]}" || echo "collection rc $?"
 echo "collection done $(date)"
 mkdir -p $R/u9
 [[ -f $R/u9/DONE ]] || { $S train --data $U/u6_paper $U/u6_universe $U/u6_topface $U/u6_round $U/u6_round_topface $R/d_wide $R/d_wide_topface \
