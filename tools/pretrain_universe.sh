@@ -15,7 +15,8 @@
 #   train:   u1 from the paper-protocol generalist (checkpoints/paper_generalist, = v8), lr
 #            2e-4, Δψ weighted 2, STEPS steps x batch 32, bf16, on 75 % of the episodes
 #   then the stages u2 (longer), u3 (+ top-face wiggle), u4 (+ round plugs wiggled at the
-#   yaw they arrive at) and u5 (longer), each from the one before (below; docs/RESULTS.md)
+#   yaw they arrive at), u5 (longer) and u9 (+ u6's data and a wide universe), each from the
+#   one before (below; docs/RESULTS.md)
 #   (the shipped u1 was trained on 351 of the 400 universe units: its collection was
 #   stopped to leave time to train; see docs/RESULTS.md)
 # Environment: N_UNIVERSE (200), STEPS (4000), WORKERS (1), THREADS (1), FRACTION (0.75),
@@ -92,5 +93,38 @@ for f in sim/library/train/round-peg-*.toml $(grep -l "^symmetry = 0" "$R"/objec
   --precision bf16 --threads "${THREADS:-1}" --preload --fraction 0.7
 # Session 10 tried u6 = u5 + 2,500 steps on fresh data (new scenes of the paper objects, 100
 # objects of a second universe, seed 5000, top-face and round wiggle; results/universe/run_u6.sh):
-# 184/200 on validation against u5's 185, so u5 stays the default and this script ends at u5
-# (docs/RESULTS.md, "Session 10").
+# 184/200 on validation against u5's 185, so u5 stayed the default. u6's data is kept and
+# replayed by u9.
+# u9 (session 16, the default since): u5 + 4000 steps on u6's data plus 180 objects of the
+# wide universe (`--ranges wide`: pins to 55 mm plugs, gears, fits 0.05-2 mm, 3-35 mm deep;
+# generator seeds 7000 and 7200, validation 7100); chosen on validation objects by
+# results/universe/wide_u9/RULE.md (docs/RESULTS.md, "Session 16").
+S=.venv/bin/studio
+[[ -f $R/objects_u6/generate.json ]] || $S objects generate --n 200 --seed 5000 --out "$R/objects_u6"
+[[ -f $R/objects_round6/generate.json ]] || $S objects generate --n 24 --seed 6000 --out "$R/objects_round6" --families round
+mkdir -p "$R/objects_u6_100" "$R/objects_round_u6"
+for f in $(ls "$R"/objects_u6/*.toml | sort | head -100); do ln -sf "$(realpath "$f")" "$R/objects_u6_100/"; done
+for f in sim/library/train/round-peg-*.toml $(grep -l "^symmetry = 0" "$R"/objects_u6/*.toml) "$R"/objects_round6/*.toml; do
+  ln -sf "$(realpath "$f")" "$R/objects_round_u6/"; done
+TOP=(--sweep 0 --wiggle-rub-power 1 --wiggle-lift-to-move)
+$S collect dataset --objects train --scenes 2 --sweep 500 --wiggle 200 --out "$R/u6_paper" --seed 31 "${RAND[@]}" "${W[@]}"
+$S collect dataset --objects "$R/objects_u6_100" --scenes 2 --sweep 300 --wiggle 120 --out "$R/u6_universe" --seed 32 "${RAND[@]}" "${W[@]}"
+$S collect dataset --objects "$R/objects_round_u6" --scenes 1 --sweep 0 --wiggle 200 --out "$R/u6_round" --seed 34 "${RAND[@]}" "${W[@]}"
+$S collect dataset --objects "$R/objects_u6_100" --scenes 1 --wiggle 100 --out "$R/u6_topface" --seed 33 "${TOP[@]}" "${RAND[@]}" "${W[@]}"
+$S collect dataset --objects "$R/objects_round_u6" --scenes 1 --wiggle 150 --out "$R/u6_round_topface" --seed 35 "${TOP[@]}" "${RAND[@]}" "${W[@]}"
+[[ -f $R/objects_wide_val/generate.json ]] || $S objects generate --ranges wide --n 20 --seed 7100 --out "$R/objects_wide_val"
+[[ -f $R/objects_wide/generate.json ]] || $S objects generate --ranges wide --n 150 --seed 7000 --out "$R/objects_wide"
+[[ -f $R/objects_wide_gr/generate.json ]] || $S objects generate --ranges wide --n 30 --seed 7200 --out "$R/objects_wide_gr" --families gear,round
+mkdir -p "$R/objects_wide_all"
+for f in "$R"/objects_wide/*.toml "$R"/objects_wide_gr/*.toml; do ln -sf "$(realpath "$f")" "$R/objects_wide_all/"; done
+# A few (object, scene) units of tight gears fail their goal registration (the scripted
+# insertion jams); the collection reports them and keeps the rest, so go on past its rc.
+$S collect dataset --objects "$R/objects_wide_all" --scenes 1 --sweep 300 --wiggle 150 --out "$R/d_wide" --seed 41 "${RAND[@]}" "${W[@]}" || true
+$S collect dataset --objects "$R/objects_wide_all" --scenes 1 --wiggle 80 --out "$R/d_wide_topface" --seed 42 "${TOP[@]}" "${RAND[@]}" "${W[@]}" || true
+$S train --data "$R/u6_paper" "$R/u6_universe" "$R/u6_topface" "$R/u6_round" "$R/u6_round_topface" "$R/d_wide" "$R/d_wide_topface" \
+  --init "$R/universe_u5.safetensors" --out "$R/universe_u9.safetensors" \
+  --steps 4000 --batch 32 --lr 1e-4 --yaw-weight 4 --ckpt-every 250 --val-every 2000 --seed 29 \
+  --precision bf16 --threads "${THREADS:-1}" --fraction 0.9
+# (the shipped u9 was trained from the shipped u5 file, whose config carries K = 32 samples
+# per tick; a u5 trained here carries K = 8: set it with the session-11 choice, or evaluate
+# with --samples 32)
