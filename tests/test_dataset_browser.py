@@ -8,6 +8,7 @@ to rerun" button writing the .rrd."""
 from __future__ import annotations
 
 import base64
+import time
 from pathlib import Path
 
 import numpy as np
@@ -143,6 +144,22 @@ def _choose(page, box: str, option_prefix: str) -> None:
     page.get_by_role("option").filter(has_text=option_prefix).first.click()
 
 
+def _choose_until(page, box: str, option_prefix: str, cond, timeout: float = 30.0):
+    """_choose, then wait for cond(); choose again if it does not hold within 10 s: the
+    list's labels carry the flag counts, so the page re-renders the options when the quality
+    counts arrive, and a click in that moment can land on the old list (one full-suite run
+    missed so; the file alone passes)."""
+    t0 = time.time()
+    while True:
+        _choose(page, box, option_prefix)
+        try:
+            return until(cond, 10)
+        except AssertionError:
+            if time.time() - t0 > timeout:
+                raise
+            page.keyboard.press("Escape")
+
+
 def test_grid_pages_and_flag_filter_in_the_page(page, api, seeded):
     _, info = seeded
     page.get_by_role("tab", name="Dataset", exact=True).click()
@@ -193,8 +210,8 @@ def test_delta_p_plot_of_the_selected_episode_and_tag_flagged_button(page, api, 
     s, info = seeded
     page.get_by_role("tab", name="Dataset", exact=True).click()
     until(lambda: browse(api)["quality"]["pending"] == 0, 90)
-    _choose(page, "Flag", "duplicate_frames")       # the flagged episode alone: it is selected
-    until(lambda: _cards(page) == [info["dup"]], 30)
+    # the flagged episode alone: it is selected
+    _choose_until(page, "Flag", "duplicate_frames", lambda: _cards(page) == [info["dup"]])
     ch = until(lambda: (c := _dp_chart(page)) and c["n"] == 12 and c, 30)
     dp = api.get(f"/api/datasets/many/episodes/{info['dup']}/delta_p").json()
     assert dp["n"] == 12 and np.allclose(ch["dz"], dp["dz_mm"], atol=1e-3)
