@@ -246,8 +246,13 @@ def test_wide_universe_spans_what_the_standard_one_never_draws():
     assert min(depth) < 5 and max(depth) > 25 and all(rg.depth_mm[0] <= d <= rg.depth_mm[1] for d in depth)
     assert max(s.symmetry for s in specs) > 10
     assert all(max(s.socket.outer_mm[:2]) <= rg.housing_mm[1] for s in specs)
-    walls = [(min(s.socket.outer_mm[:2]) - max(span_i, 0)) / 2 for s, span_i in zip(specs, span)]
-    assert min(walls) < 3.5
+    # the thinnest wall of each housing (mm): per axis, half the block minus the hole's reach
+    walls = []
+    for s in specs:
+        minx, miny, maxx, maxy = profile_polygon(s.plug.profile).bounds
+        reach_x, reach_y = max(-minx, maxx) + s.socket.clearance_mm, max(-miny, maxy) + s.socket.clearance_mm
+        walls.append(min(s.socket.outer_mm[0] / 2 - reach_x, s.socket.outer_mm[1] / 2 - reach_y))
+    assert min(walls) < 3.5 and min(walls) >= rg.min_wall_mm - 0.01
 
 
 def test_wide_gear_inserts_and_bad_ranges_are_refused(tmp_path):
