@@ -25,7 +25,7 @@ import colorsys
 import json
 import math
 import time
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, fields, replace
 from pathlib import Path
 from typing import Any, Callable
 
@@ -81,6 +81,9 @@ RANGES: dict[str, Ranges] = {
                    housing_height_mm=(8.0, 45.0), clearance_mm=(0.05, 2.0), clearance_log=True,
                    depth_mm=(3.0, 35.0), scale=(0.3, 2.2), min_feature_mm=1.0, wide_families=True),
 }
+#: "wide-tight": the wide universe at fits of 0.04-0.2 mm only, the fits outside authors'
+#: real parts have (USB, jacks, hex keys, splines) and where every checkpoint fails most.
+RANGES["wide-tight"] = replace(RANGES["wide"], name="wide-tight", clearance_mm=(0.04, 0.2))
 
 
 def ranges_named(name: str | Ranges) -> Ranges:
@@ -136,6 +139,13 @@ class Family:
     params: type          # frozen dataclass: draw(rng) -> params, params.build() -> Draft
     doc: str
     wide_only: bool = False   # drawn only by Ranges.wide_families universes (or by name)
+    #: drawn only when named in `families` (never by a default universe, so adding one
+    #: leaves every earlier universe's draws as they were)
+    named_only: bool = False
+    #: the family sizes its own shapes: the universe's scale factor is not applied, and
+    #: reach_mm (when set) replaces the universe's reach limit
+    own_size: bool = False
+    reach_mm: float | None = None
 
     def draw(self, rng: np.random.Generator):
         return self.params.draw(rng)
@@ -144,9 +154,9 @@ class Family:
 FAMILIES: dict[str, Family] = {}
 
 
-def _family(name: str, category: str, wide_only: bool = False):
+def _family(name: str, category: str, wide_only: bool = False, **kw):
     def reg(cls):
-        FAMILIES[name] = Family(name, category, cls, " ".join((cls.__doc__ or "").split()), wide_only)
+        FAMILIES[name] = Family(name, category, cls, " ".join((cls.__doc__ or "").split()), wide_only, **kw)
         return cls
     return reg
 
@@ -604,6 +614,57 @@ class OffsetAxis:
         return Draft(_moved(prof, 0.0, (-self.axis_mm[0], -self.axis_mm[1])), 1)
 
 
+#: Long or L-shaped bases the held-far family holds near an end or a corner.
+FAR_BASES = ("rect", "rounded-rect", "ellipse", "ell", "tee", "trapezoid", "union")
+
+
+@_family("held-far", "offset", named_only=True, own_size=True, reach_mm=44.0)
+@dataclass(frozen=True)
+class HeldFar:
+    """(named only) A long or L-shaped part, 20-50 mm over its longest side, held near an end
+    or a corner: the axis 8-25 mm from the centroid, inside the material (75 %) or 1-10 mm
+    outside it (a bracket held beside its edge); symmetry 1. Users' files do this (an L-bracket
+    gripped at its corner, a connector held by its cable end) and the other families reach
+    at most ~10 mm off the centroid."""
+    base: str
+    base_params: Any
+    stretch: float                   # the base shape's scale factor
+    axis_mm: tuple[float, float]     # the point of the scaled base shape that becomes the plug axis
+
+    @staticmethod
+    def draw(rng):
+        from sim.geometry import profile_polygon
+        from sim.objects import parse_profile
+
+        base = str(rng.choice(FAR_BASES))
+        bp = FAMILIES[base].draw(rng)
+        g0 = profile_polygon(parse_profile(bp.build().profile, "base"))
+        minx, miny, maxx, maxy = g0.bounds
+        k = _r(rng.uniform(20.0, 50.0) / max(maxx - minx, maxy - miny, 1e-6), 3)
+        g = profile_polygon(parse_profile(_scaled(bp.build().profile, k), "base"))
+        c = g.centroid
+        outside = rng.random() < 0.25
+        minx, miny, maxx, maxy = g.bounds
+        best, best_d = (c.x, c.y), -1.0
+        for _ in range(400):
+            q = (rng.uniform(minx - 10, maxx + 10), rng.uniform(miny - 10, maxy + 10))
+            r = math.dist(q, (c.x, c.y))
+            if not 8.0 <= r <= 25.0:
+                continue
+            d = g.exterior.distance(Point(q))
+            inside = g.contains(Point(q))
+            if (outside and not inside and 1.0 <= d <= 10.0) or (not outside and inside and d >= 1.0):
+                best = q
+                break
+            if inside and r > best_d:   # else the farthest point in the material found
+                best, best_d = q, r
+        return HeldFar(base, bp, k, (_r(best[0]), _r(best[1])))
+
+    def build(self):
+        prof = _scaled(dict(self.base_params.build().profile), self.stretch)
+        return Draft(_moved(prof, 0.0, (-self.axis_mm[0], -self.axis_mm[1])), 1)
+
+
 @_family("gear", "gear", wide_only=True)
 @dataclass(frozen=True)
 class Gear:
@@ -772,7 +833,8 @@ def object_name(seed: int, index: int, family: str) -> str:
 def default_families(ranges: Ranges) -> list[str]:
     """The families a universe draws from when none are named (in registration order,
     which the draws depend on)."""
-    return [n for n, f in FAMILIES.items() if ranges.wide_families or not f.wide_only]
+    return [n for n, f in FAMILIES.items()
+            if not f.named_only and (ranges.wide_families or not f.wide_only)]
 
 
 def draw_object(seed: int, index: int, attempt: int = 0, families: list[str] | None = None,
@@ -796,6 +858,8 @@ def draw_object(seed: int, index: int, attempt: int = 0, families: list[str] | N
     k = 1.0
     if rg.scale != (1.0, 1.0):   # drawn only when scaling, so standard draws keep their stream
         k = _r(math.exp(rng.uniform(math.log(rg.scale[0]), math.log(rg.scale[1]))), 3)
+        if fam.own_size:   # drawn all the same, so the stream stays the universe's
+            k = 1.0
     deg = float(rng.uniform(0, 360)) if rng.random() < 0.25 else 0.0
     profile = _scaled(draft.profile, k) if k != 1.0 else draft.profile
     profile = _moved(profile, _r(deg, 1)) if deg else profile
@@ -805,9 +869,9 @@ def draw_object(seed: int, index: int, attempt: int = 0, families: list[str] | N
         return Drawn(fam.name, name, None, f"invalid profile: {e}")
     if not isinstance(g, Polygon) or not g.is_valid or g.is_empty or len(g.interiors):
         return Drawn(fam.name, name, None, "profile is not one simple area")
-    reach = max(abs(c) for c in g.bounds)
-    if reach > rg.reach_mm:
-        return Drawn(fam.name, name, None, f"reaches {reach:.1f} mm from the axis (> {rg.reach_mm:g})")
+    reach, reach_max = max(abs(c) for c in g.bounds), fam.reach_mm or rg.reach_mm
+    if reach > reach_max:
+        return Drawn(fam.name, name, None, f"reaches {reach:.1f} mm from the axis (> {reach_max:g})")
     if rg.min_feature_mm:
         core = g.buffer(-rg.min_feature_mm / 2)
         if core.is_empty or not isinstance(core, Polygon):
@@ -935,4 +999,4 @@ def generate(n: int, seed: int, out_dir: str | Path, families: list[str] | None 
 def families_table() -> list[dict]:
     """name, category, parameters and summary of every family (docs, `--list-families`)."""
     return [{"name": f.name, "category": f.category, "params": [x.name for x in fields(f.params)], "doc": f.doc,
-             "wide_only": f.wide_only} for f in FAMILIES.values()]
+             "wide_only": f.wide_only, "named_only": f.named_only} for f in FAMILIES.values()]

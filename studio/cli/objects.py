@@ -116,11 +116,12 @@ def register(sub, groups) -> None:
     g.add_argument("--n", type=int, required=True, help="how many object files")
     g.add_argument("--seed", type=int, required=True, help="universe seed: (seed, index) fixes each object")
     g.add_argument("--out", required=True, help="directory for <name>.toml and generate.json")
-    g.add_argument("--families", default=None, help="comma-separated family names (default: all; "
-                   "see `studio objects families`)")
+    g.add_argument("--families", default=None, help="comma-separated family names (default: all but "
+                   "the named-only ones such as held-far; see `studio objects families`)")
     g.add_argument("--ranges", default="standard", help="the universe's sizes, fits and housings: "
                    "standard (the issue's ranges; every earlier universe) or wide (pins of ~2 mm to "
-                   "~55 mm plugs, gears, fits 0.05-2 mm, sockets 3-35 mm deep; sim.procedural.RANGES)")
+                   "~55 mm plugs, gears, fits 0.05-2 mm, sockets 3-35 mm deep) or wide-tight (wide at fits of "
+                   "0.04-0.2 mm); sim.procedural.RANGES")
     g.add_argument("--no-check", action="store_true", help="skip the guided-insertion check")
     g.add_argument("--check-seeds", default="0", help="scene seeds of the guided check (default: 0)")
     g.add_argument("--json", action="store_true", help="print a JSON summary as the last line")
