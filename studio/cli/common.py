@@ -113,13 +113,14 @@ def config_arg(parser: argparse.ArgumentParser, cls, name: str, help: str | None
                flag: str | None = None, **kw) -> None:
     """A flag whose default and type come from the config dataclass field `cls.name`
     (`--some-field`), so the default lives in one place. Booleans that default to False
-    become `store_true` switches."""
+    become `store_true` switches, those that default to True `--no-some-field` switches."""
     f = {x.name: x for x in dataclasses.fields(cls)}[name]
     default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
-    flag = flag or "--" + name.replace("_", "-")
-    if isinstance(default, bool) and not default:
-        parser.add_argument(flag, dest=name, action="store_true", help=help, **kw)
+    if isinstance(default, bool):
+        flag = flag or "--" + ("" if not default else "no-") + name.replace("_", "-")
+        parser.add_argument(flag, dest=name, action="store_false" if default else "store_true", help=help, **kw)
         return
+    flag = flag or "--" + name.replace("_", "-")
     typ = type(default) if default is not None and not isinstance(default, (tuple, list, dict)) else None
     if typ is not None:
         kw.setdefault("type", typ)
