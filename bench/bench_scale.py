@@ -5,9 +5,7 @@ in the same run, each through the real CLI (start-up included). Prints JSON; --o
 
 - ``eval``: `studio eval` of the same trials (shipped checkpoint, c2f) with --workers 1
   (in process) and --workers 2 (local Ray cluster): wall seconds, ratio, and whether the
-  per-object rows and per-trial records are identical. Eval and collect also run 2 workers
-  with LP_NUM_THREADS=2 (`2_lp2`: every worker with one raster thread per core, as before
-  session 17), the baseline of the raster-thread change.
+  per-object rows and per-trial records are identical.
 - ``collect``: `studio collect dataset` of sweep-only units with --workers 1 and 2:
   labelled samples/s over the whole command and over the build loop alone (no start-up).
 - ``train``: `studio train` on that data, one process against --nproc 2 (torchrun, gloo
@@ -33,17 +31,11 @@ def log(*a):
     print(*a, file=sys.stderr, flush=True)
 
 
-#: The variants each section runs: (label, workers, extra environment). "2_lp2" is 2 workers
-#: with llvmpipe's raster threads as they were before session 17 (one per core in every
-#: worker; data.workers now gives each worker one, unless LP_NUM_THREADS is set).
-VARIANTS = (("1", 1, {}), ("2", 2, {}), ("2_lp2", 2, {"LP_NUM_THREADS": "2"}))
-
-
-def studio(*args, env: dict | None = None) -> tuple[float, str]:
+def studio(*args) -> tuple[float, str]:
     """Run the CLI; (wall s, stdout). Raises with the stderr tail on failure."""
     t = time.perf_counter()
     p = subprocess.run([sys.executable, "-m", "studio.cli", *map(str, args)], capture_output=True, text=True, check=False,
-                       env={**ENV, **(env or {})}, cwd=ROOT)
+                       env=ENV, cwd=ROOT)
     wall = time.perf_counter() - t
     if p.returncode != 0:
         raise RuntimeError(f"studio {' '.join(map(str, args))} failed:\n{p.stderr[-3000:]}")
@@ -53,37 +45,34 @@ def studio(*args, env: dict | None = None) -> tuple[float, str]:
 def bench_eval(tmp: Path, objects: str, trials: int) -> dict:
     out = {"objects": objects, "trials_per_object": trials}
     res = {}
-    for label, w, env in VARIANTS:
+    for w in (1, 2):
         wall, _ = studio("eval", "--objects", objects, "--trials", trials, "--seed", 7, "--workers", w,
-                         "--json", tmp / f"eval{label}.json", env=env)
-        res[label] = json.loads((tmp / f"eval{label}.json").read_text())
-        out[f"wall_s_{label}_workers"] = round(wall, 1)
-        log(f"eval: {label} worker(s) {wall:.1f} s")
+                         "--json", tmp / f"eval{w}.json")
+        res[w] = json.loads((tmp / f"eval{w}.json").read_text())
+        out[f"wall_s_{w}_workers"] = round(wall, 1)
+        log(f"eval: {w} worker(s) {wall:.1f} s")
     out["ratio"] = round(out["wall_s_1_workers"] / out["wall_s_2_workers"], 2)
-    out["ratio_lp2"] = round(out["wall_s_1_workers"] / out["wall_s_2_lp2_workers"], 2)
-    out["rows_identical"] = all(res[k]["objects"] == res["1"]["objects"] for k in res)
-    out["trials_identical"] = all(res[k]["trials"] == res["1"]["trials"] for k in res)
-    out["successes"] = sum(r["successes"] for r in res["1"]["objects"])
+    out["rows_identical"] = res[1]["objects"] == res[2]["objects"]
+    out["trials_identical"] = res[1]["trials"] == res[2]["trials"]
+    out["successes"] = sum(r["successes"] for r in res[1]["objects"])
     return out
 
 
 def bench_collect(tmp: Path, objects: str, scenes: int, sweep: int) -> dict:
     out = {"objects": objects, "scenes_per_object": scenes, "sweep_per_scene": sweep}
-    for label, w, env in VARIANTS:
-        d = tmp / f"data{label}"
+    for w in (1, 2):
+        d = tmp / f"data{w}"
         wall, stdout = studio("collect", "dataset", "--objects", objects, "--scenes", scenes, "--sweep", sweep,
-                              "--wiggle", 0, "--seed", 3, "--out", d, "--workers", w, env=env)
+                              "--wiggle", 0, "--seed", 3, "--out", d, "--workers", w)
         res = json.loads(stdout.strip().splitlines()[-1])
         n = res["done_samples"]
-        out[f"{label}_workers"] = {"samples": n, "wall_s": round(wall, 1), "build_s": res["wall_s"],
-                                   "samples_per_s": round(n / wall, 1),
-                                   "samples_per_s_build": round(n / max(res["wall_s"], 1e-9), 1)}
-        log(f"collect: {label} worker(s) {out[f'{label}_workers']}")
-    recs = {label: sorted(p.read_text() for p in (tmp / f"data{label}").glob("*/scene*/DONE.json"))
-            for label, _, _ in VARIANTS}
-    out["done_records_identical"] = all(r == recs["1"] for r in recs.values())
+        out[f"{w}_workers"] = {"samples": n, "wall_s": round(wall, 1), "build_s": res["wall_s"],
+                               "samples_per_s": round(n / wall, 1),
+                               "samples_per_s_build": round(n / max(res["wall_s"], 1e-9), 1)}
+        log(f"collect: {w} worker(s) {out[f'{w}_workers']}")
+    a, b = (sorted(p.read_text() for p in (tmp / f"data{w}").glob("*/scene*/DONE.json")) for w in (1, 2))
+    out["done_records_identical"] = a == b
     out["ratio"] = round(out["2_workers"]["samples_per_s"] / out["1_workers"]["samples_per_s"], 2)
-    out["ratio_lp2"] = round(out["2_lp2_workers"]["samples_per_s"] / out["1_workers"]["samples_per_s"], 2)
     return out
 
 

@@ -255,7 +255,6 @@ class _Host:
             # OpenMP threads stall each other). Set before the setup imports torch.
             for var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS"):
                 os.environ[var] = str(threads)
-            _set_raster_threads(threads)
             if "torch" in sys.modules or _torch_available():
                 import torch
 
@@ -394,30 +393,8 @@ def _torch_threads(n: int) -> Iterator[None]:
         torch.set_num_threads(old)
 
 
-def _set_raster_threads(n: int) -> str | None:
-    """Give Mesa's llvmpipe (the software rasteriser behind MUJOCO_GL=egl here) n raster
-    threads, unless the user chose a number; returns the previous value. Read when the
-    process first opens a GL display, so it acts on workers and on a driver that has not
-    rendered yet. Why: each llvmpipe process starts one raster thread per core, so two
-    workers on two cores ran four raster threads and two torch threads each, and the
-    second worker added little (docs/SCALE.md)."""
-    old = os.environ.get("LP_NUM_THREADS")
-    if n > 0 and old is None:
-        os.environ["LP_NUM_THREADS"] = str(n)
-    return old
-
-
 def _run_in_driver(units: _Units, setup, setup_args, fn, threads, state, teardown) -> None:
     """The driver's share: take units until none are left."""
-    had = _set_raster_threads(threads)
-    try:
-        _drive(units, setup, setup_args, fn, threads, state, teardown)
-    finally:
-        if had is None:
-            os.environ.pop("LP_NUM_THREADS", None)
-
-
-def _drive(units: _Units, setup, setup_args, fn, threads, state, teardown) -> None:
     with _torch_threads(threads):
         if state is None:
             state = setup(*setup_args)

@@ -74,10 +74,6 @@ class FinetuneConfig:
     device: str = "auto"
     threads: int = 0                  # torch CPU threads (0 = all cores)
     skip_before: bool = False         # the before-evaluation can be skipped to save time
-    # Run the before-evaluation in a thread while the sweep and wiggle are collected: it
-    # depends on nothing they produce, so the results are the same, and the two share the
-    # cores instead of waiting for each other (docs/SCALE.md measures the gain).
-    overlap_before: bool = True
     eval_random_socket: bool = False  # also evaluate after with the socket moved per trial
     yaw_weight: float = 4.0           # weight of the Δψ loss term, as in the generalist's last stage
     # Encoder stages kept as the generalist has them (TrainConfig.freeze_stages; 0 = train all):
@@ -114,52 +110,6 @@ class Cancelled(Exception):
     pass
 
 
-class _BeforeEval:
-    """The before-evaluation on a thread beside the collection. run(stop, on_trial) ->
-    (row, trials); the thread reports trials here, and the caller reports them as the
-    eval_before stage once the collection is over (so the stages still arrive in order)."""
-
-    def __init__(self, run: Callable, cancel: threading.Event | None):
-        self._stop = threading.Event()
-        self._cancel = cancel
-        self._done: list[bool] = []
-        self._result = None
-        self._error: BaseException | None = None
-        self.wall_s = 0.0
-        self._thread = threading.Thread(target=self._go, args=(run,), name="finetune-eval-before", daemon=True)
-        self._thread.start()
-
-    def _go(self, run) -> None:
-        t = time.time()
-        try:
-            self._result = run(self._stop, lambda k, s: self._done.append(bool(s["success"])))
-        except BaseException as e:  # noqa: BLE001 - re-raised in the caller's thread
-            self._error = e
-        self.wall_s = round(time.time() - t, 2)
-
-    def wait(self, report: Callable[[int, bool], None]) -> dict:
-        """Block until the evaluation ends (report(k, success) for each trial, in order)."""
-        shown = 0
-        while True:
-            alive = self._thread.is_alive()
-            while shown < len(self._done):
-                report(shown + 1, self._done[shown])
-                shown += 1
-            if not alive:
-                break
-            if self._cancel is not None and self._cancel.is_set():
-                self._stop.set()
-            self._thread.join(timeout=0.2)
-        if self._error is not None:
-            raise self._error
-        return self._result[0]
-
-    def stop(self) -> None:
-        """Stop it (a cancel, an error in the collection) and wait for the thread."""
-        self._stop.set()
-        self._thread.join()
-
-
 def finetune(spec: ObjectSpec, init_ckpt: str | Path, out_ckpt: str | Path, work_dir: str | Path,
              cfg: FinetuneConfig | None = None, *, progress: StageProgress | None = None,
              cancel: threading.Event | None = None, image_size: int | None = None) -> dict:
@@ -183,7 +133,7 @@ def finetune(spec: ObjectSpec, init_ckpt: str | Path, out_ckpt: str | Path, work
             raise Cancelled()
 
     # register
-    t_start = t = time.time()
+    t = time.time()
     prog("register", 0, 1, {})
     # The targeted data must look like what the policy was trained on: its cameras.
     wc = Workcell(spec, WorkcellConfig(**camera), seed=cfg.seed)
@@ -211,6 +161,13 @@ def finetune(spec: ObjectSpec, init_ckpt: str | Path, out_ckpt: str | Path, work
         data_dir.rename(stale)
         prog("collect", 0, n_total, {"moved_previous_data": str(stale)})
     n_collect = n_sweep + n_wiggle
+    r1 = collect_sweep(wc, data_dir, n_sweep, goal, seed=cfg.seed, cfg=ccfg, cancel=cancel,
+                       progress=lambda d, tot, i: prog("collect", d, n_collect, {}))
+    check()
+    r2 = collect_wiggle(wc, data_dir, n_wiggle, goal, seed=cfg.seed + 1, cfg=ccfg, cancel=cancel,
+                        progress=lambda d, tot, i: prog("collect", r1["samples"] + d, n_collect, {}))
+    check()
+    times["collect_s"] = round(time.time() - t, 2)
 
     # eval before (same seeds as after)
     # The paper's use: the goal is registered for this socket where it stands, so before and
@@ -219,35 +176,15 @@ def finetune(spec: ObjectSpec, init_ckpt: str | Path, out_ckpt: str | Path, work
     # new random pose per trial, which the targeted data never showed.
     socket_pose = wc.socket_pose.copy()
 
-    def evaluate(policy, stage, fixed=True, on_trial=None, stop=None):
+    def evaluate(policy, stage, fixed=True):
         pred = PolicyPredictor(policy, seed=cfg.eval_seed)
-        report = on_trial or (lambda k, s: prog(stage, k + 1, cfg.eval_trials, {"success": s["success"]}))
         rows, trials = run_eval([spec], cfg.eval_trials, controller="c2f", predictor=pred, seed=cfg.eval_seed,
-                                cancel=stop or cancel, socket_pose=socket_pose if fixed else None,
-                                on_trial=lambda name, k, s: report(k, s))
+                                cancel=cancel, socket_pose=socket_pose if fixed else None,
+                                on_trial=lambda name, k, s: prog(stage, k + 1, cfg.eval_trials, {"success": s["success"]}))
         return rows[0], trials
 
     before = None
-    side = _BeforeEval(lambda stop, on_trial: evaluate(pol0, "eval_before", on_trial=on_trial, stop=stop),
-                       cancel) if cfg.overlap_before and not cfg.skip_before else None
-    try:
-        r1 = collect_sweep(wc, data_dir, n_sweep, goal, seed=cfg.seed, cfg=ccfg, cancel=cancel,
-                           progress=lambda d, tot, i: prog("collect", d, n_collect, {}))
-        check()
-        r2 = collect_wiggle(wc, data_dir, n_wiggle, goal, seed=cfg.seed + 1, cfg=ccfg, cancel=cancel,
-                            progress=lambda d, tot, i: prog("collect", r1["samples"] + d, n_collect, {}))
-        check()
-        times["collect_s"] = round(time.time() - t, 2)
-        if side is not None:
-            t = time.time()
-            before = side.wait(lambda k, ok: prog("eval_before", k, cfg.eval_trials, {"success": ok}))
-            times["eval_before_s"] = side.wall_s       # its own wall time, mostly under the collection's
-            times["eval_before_wait_s"] = round(time.time() - t, 2)
-            check()
-    finally:
-        if side is not None:
-            side.stop()
-    if not cfg.skip_before and side is None:
+    if not cfg.skip_before:
         t = time.time()
         before, _ = evaluate(pol0, "eval_before")
         times["eval_before_s"] = round(time.time() - t, 2)
@@ -307,9 +244,7 @@ def finetune(spec: ObjectSpec, init_ckpt: str | Path, out_ckpt: str | Path, work
     pol1, _ = load_checkpoint(out_ckpt)
     after, trials = evaluate(pol1, "eval_after")
     times["eval_after_s"] = round(time.time() - t, 2)
-    # the wall clock from the click to the after-table (the stages above overlap when
-    # overlap_before is on, so their sum would count the before-evaluation twice)
-    times["total_s"] = round(time.time() - t_start, 2)
+    times["total_s"] = round(sum(times.values()), 2)
     after_random = None
     if cfg.eval_random_socket:
         check()

@@ -255,9 +255,7 @@ def plot_finetune(rows: list[dict], path: Path) -> None:
     ax.legend(fontsize=7)
     bottom = np.zeros(len(objs))
     for key in ("register_s", "collect_s", "eval_before_s", "train_s", "eval_after_s"):
-        # an overlapped before-evaluation adds only the wait past the collection to the wall
-        v = np.array([(r.get("eval_before_wait_s", r.get(key)) if key == "eval_before_s" else r.get(key)) or 0.0
-                      for r in rows], float)
+        v = np.array([r.get(key) or 0.0 for r in rows], float)
         bx.bar(x, v, bottom=bottom, label=key[:-2])
         bottom += v
     bx.set_ylabel("wall time (s)")

@@ -336,28 +336,3 @@ def test_finetune_config_refuses_fractions_over_one_and_zero_rounds():
                         "/nonexistent/x.safetensors", "--rollout-fraction", "0.9"],
                        capture_output=True, text=True, env=ENV, timeout=120)
     assert p.returncode == 2 and "rollout_fraction" in p.stderr
-
-
-def test_finetune_before_eval_beside_the_collection_changes_nothing(tmp_path, tiny_ckpt):
-    """overlap_before (the default) runs the before-evaluation on a thread during the
-    collection: the before and after tables, every trial's record and the fine-tuned
-    weights are those of the serial run, and the stages still arrive in order."""
-    from policy.checkpoint import load_checkpoint
-    from policy.finetune import FinetuneConfig, finetune
-    import torch
-
-    spec = resolve_object("type-c")
-    runs = {}
-    for overlap in (False, True):
-        stages = []
-        cfg = FinetuneConfig(sim_minutes=0.05, steps=2, batch=4, eval_trials=1, rollout_fraction=0.0,
-                             overlap_before=overlap)
-        out = tmp_path / f"ft{overlap}.safetensors"
-        res = finetune(spec, tiny_ckpt, out, tmp_path / f"w{overlap}", cfg,
-                       progress=lambda st, d, t, i: stages.append(st) if not stages or stages[-1] != st else None)
-        runs[overlap] = (res, stages, load_checkpoint(out)[0].state_dict())
-    (a, sa, wa), (b, sb, wb) = runs[False], runs[True]
-    assert a["before"] == b["before"] and a["after"] == b["after"] and a["samples"] == b["samples"]
-    assert sa == sb == ["register", "collect", "eval_before", "train", "eval_after"]
-    assert all(torch.equal(wa[k], wb[k]) for k in wa)
-    assert "eval_before_wait_s" in b["stage_wall_s"] and "eval_before_wait_s" not in a["stage_wall_s"]

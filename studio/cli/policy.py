@@ -264,7 +264,6 @@ def cmd_finetune(a) -> int:
     try:
         cfg = FinetuneConfig(steps=a.steps, lr=a.lr, eval_trials=a.eval_trials, seed=a.seed, device=a.device,
                              sim_minutes=a.sim_minutes, skip_before=a.skip_before, yaw_weight=a.yaw_weight,
-                             overlap_before=a.overlap_before,
                              rollout_fraction=a.rollout_fraction, rollout_rounds=a.rollout_rounds,
                              freeze_stages=a.freeze_stages)
     except ValueError as e:
@@ -323,8 +322,6 @@ def register(sub, groups) -> None:
     config_arg(s, FinetuneConfig, "freeze_stages",
                "keep the first K encoder stages (stem, layer1, ...) as the init checkpoint has them")
     config_arg(s, FinetuneConfig, "skip_before", "skip the zero-shot evaluation before fine-tuning")
-    config_arg(s, FinetuneConfig, "overlap_before", "run the zero-shot evaluation after the collection, "
-               "not beside it (the same results, slower)")
     config_arg(s, FinetuneConfig, "seed")
     config_arg(s, FinetuneConfig, "device", choices=devices)
     s.add_argument("--json", default=None)

@@ -105,10 +105,6 @@ class FinetuneParams(_Params):
     eval_trials: int = Field(FinetuneConfig.eval_trials, ge=1, le=200)
     eval_seed: int = Field(FinetuneConfig.eval_seed, ge=0, le=ROLLOUT_SEED_BASE - 1)
     skip_before: bool = FinetuneConfig.skip_before
-    # Off by default here, unlike the CLI: a job shares the cores with the live scene, and
-    # the overlapped evaluation would take the one the scene runs on.
-    overlap_before: bool = Field(False, description="run the zero-shot evaluation beside the collection "
-                                                    "(the same results, sooner; takes a second core)")
     threads: Threads = 1
     load_after: bool = True
 

@@ -278,7 +278,6 @@ def finetune(payload: dict, progress, cancel) -> dict:
                          rollout_rounds=p.get("rollout_rounds", FinetuneConfig.rollout_rounds), steps=p["steps"],
                          batch=p["batch"], lr=p["lr"], eval_trials=p["eval_trials"], eval_seed=p["eval_seed"],
                          seed=payload["scene_seed"], skip_before=p["skip_before"],
-                         overlap_before=p.get("overlap_before", False),
                          yaw_weight=p.get("yaw_weight", FinetuneConfig.yaw_weight),
                          freeze_stages=p.get("freeze_stages", FinetuneConfig.freeze_stages), **kw)
     res = run_finetune(_spec(payload), payload["init"], payload["out"], payload["work_dir"], cfg, cancel=cancel,
