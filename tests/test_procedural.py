@@ -269,3 +269,31 @@ def test_wide_gear_inserts_and_bad_ranges_are_refused(tmp_path):
                        capture_output=True, text=True, cwd=ROOT, env=dict(os.environ, MUJOCO_GL="egl"), timeout=120)
     assert p.returncode == 2 and "--ranges" in p.stderr and "wide" in p.stderr
     assert not (tmp_path / "x").exists() and not (tmp_path / "y").exists()
+
+
+def test_held_far_parts_are_held_off_their_centroid_and_only_when_named(tmp_path):
+    """held-far (no simulation for the draws): the axis 8-25 mm from the profile's
+    centroid, sometimes outside the material, the part 20-50 mm long; no default universe
+    draws it (so no earlier universe changed). One held-far file passes the real guided
+    insertion. The wide-tight universe draws fits within 0.04-0.2 mm only."""
+    from sim.procedural import default_families
+
+    assert all("held-far" not in default_families(RANGES[r]) for r in RANGES)
+    specs = [parse_object(d.text) for i in range(40) for d in [draw_object(11, i, 0, ["held-far"], "wide")] if d.text]
+    assert len(specs) >= 30
+    off, outside = [], 0
+    for s in specs:
+        g = profile_polygon(s.plug.profile)
+        off.append(math.hypot(g.centroid.x, g.centroid.y))
+        outside += not g.contains(Point(0, 0))
+        xy = list(g.exterior.coords)   # the longest span, whatever the draw's rotation
+        span = max(math.dist(p, q) for p in xy for q in xy)
+        assert 19.9 <= span <= 50.1 * math.sqrt(2) and s.symmetry == 1
+    assert min(off) >= 7.9 and max(off) <= 25.1 and max(off) > 15
+    assert 0 < outside < len(specs)
+    rows = generate(1, 5, tmp_path, families=["held-far"], check=True, ranges="wide")
+    done = [r for r in rows if r["status"] == "written"]
+    assert len(done) == 1 and done[0]["checks"][0]["inserted"] is True
+    tight = [parse_object(d.text).socket.clearance_mm for i in range(30)
+             for d in [draw_object(12, i, 0, None, "wide-tight")] if d.text]
+    assert len(tight) >= 20 and all(0.04 <= c <= 0.2 for c in tight) and min(tight) < 0.07
