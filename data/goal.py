@@ -63,12 +63,25 @@ def register_current(wc: Workcell) -> GoalRecord:
     return _record(wc, wc.tcp_pose(), "current", wc.success())
 
 
-def register_auto(wc: Workcell, rng: np.random.Generator) -> GoalRecord:
+#: Guided insertions register_auto tries before it gives up. Tight fits (0.05-0.15 mm) jam
+#: now and then from one start and go in from the next: on six generated objects that had
+#: failed registration, 19 of 30 scenes seated at the first try and 28 of 30 within three
+#: (docs/RESULTS.md, session 17). A first-try success draws what it always drew.
+REGISTER_ATTEMPTS = 3
+
+
+def register_auto(wc: Workcell, rng: np.random.Generator, attempts: int = REGISTER_ATTEMPTS) -> GoalRecord:
     """Run the scripted guided insertion and register the seated pose, centred in the
-    hole's clearance (see `GuidedParams.centre_s`). Raises if it fails."""
-    res = guided_insertion(wc, rng)
-    if not res.inserted:
-        raise RuntimeError(f"automatic goal registration failed: guided insertion of "
-                           f"{wc.spec.name} did not seat the plug (depth {res.depth_mm:.2f} mm)")
-    p = np.asarray(res.p_registered if res.p_registered is not None else wc.tcp_pose(), dtype=float)
-    return _record(wc, p, "auto", True)
+    hole's clearance (see `GuidedParams.centre_s`); each failed try starts again from a new
+    start error (the same scene). Raises, naming each try's depth, if none seats."""
+    depths = []
+    for _ in range(max(1, int(attempts))):
+        res = guided_insertion(wc, rng)
+        if res.inserted:
+            p = np.asarray(res.p_registered if res.p_registered is not None else wc.tcp_pose(), dtype=float)
+            return _record(wc, p, "auto", True)
+        depths.append(f"{res.depth_mm:.2f}")
+    raise RuntimeError(f"automatic goal registration failed: guided insertion of {wc.spec.name} did not "
+                       f"seat the plug in {len(depths)} tries (depths {', '.join(depths)} mm of "
+                       f"{wc.depth_m * 1e3:.1f}); a fit this tight may need a looser clearance_mm "
+                       f"(it is {wc.spec.socket.clearance_mm} mm)")

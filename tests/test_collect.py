@@ -48,6 +48,32 @@ def test_scripted_registration_is_centred_in_the_clearance(name):
     assert wc.success(), "left seated"
 
 
+def test_registration_tries_again_where_a_tight_fit_jams():
+    """A 0.05 mm cross (wide-tight universe) jams 14 mm into its 26 mm hole from the first
+    start in scene 1 and seats from the next: one try raises, naming the depth and the
+    clearance; the default tries register it, seated."""
+    from sim.objects import parse_object
+    from sim.procedural import draw_object
+
+    spec = parse_object(draw_object(9200, 12, 0, None, "wide-tight").text)
+    assert spec.socket.clearance_mm == 0.05
+
+    def scene():
+        wc = Workcell(spec, seed=1)
+        rng = np.random.default_rng(1)
+        wc.randomize(rng)
+        return wc, rng
+
+    wc, rng = scene()
+    with pytest.raises(RuntimeError, match=r"in 1 tries \(depths \d+\.\d+ mm of 26\.2\).*0\.05 mm"):
+        register_auto(wc, rng, attempts=1)
+    wc.close()
+    wc, rng = scene()
+    goal = register_auto(wc, rng)
+    assert goal.inserted and wc.success()
+    wc.close()
+
+
 def _record_captures(wc):
     """Wrap render() to log the simulator's TCP pose at every capture."""
     log = []
