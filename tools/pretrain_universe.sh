@@ -119,6 +119,8 @@ mkdir -p "$R/objects_wide_all"
 for f in "$R"/objects_wide/*.toml "$R"/objects_wide_gr/*.toml; do ln -sf "$(realpath "$f")" "$R/objects_wide_all/"; done
 # A few (object, scene) units of tight gears fail their goal registration (the scripted
 # insertion jams); the collection reports them and keeps the rest, so go on past its rc.
+# Since session 17 the registration tries three times, so fewer fail than when the shipped
+# u9's data was collected: a rebuild trains on a few more units than u9 did.
 $S collect dataset --objects "$R/objects_wide_all" --scenes 1 --sweep 300 --wiggle 150 --out "$R/d_wide" --seed 41 "${RAND[@]}" "${W[@]}" || true
 $S collect dataset --objects "$R/objects_wide_all" --scenes 1 --wiggle 80 --out "$R/d_wide_topface" --seed 42 "${TOP[@]}" "${RAND[@]}" "${W[@]}" || true
 $S train --data "$R/u6_paper" "$R/u6_universe" "$R/u6_topface" "$R/u6_round" "$R/u6_round_topface" "$R/d_wide" "$R/d_wide_topface" \
