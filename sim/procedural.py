@@ -638,10 +638,10 @@ class HeldFar:
 
         base = str(rng.choice(FAR_BASES))
         bp = FAMILIES[base].draw(rng)
-        g0 = profile_polygon(parse_profile(bp.build().profile, "base"))
-        minx, miny, maxx, maxy = g0.bounds
+        prof = bp.build().profile
+        minx, miny, maxx, maxy = profile_polygon(parse_profile(prof, "base")).bounds
         k = _r(rng.uniform(20.0, 50.0) / max(maxx - minx, maxy - miny, 1e-6), 3)
-        g = profile_polygon(parse_profile(_scaled(bp.build().profile, k), "base"))
+        g = profile_polygon(parse_profile(_scaled(prof, k), "base"))
         c = g.centroid
         outside = rng.random() < 0.25
         minx, miny, maxx, maxy = g.bounds
@@ -661,7 +661,7 @@ class HeldFar:
         return HeldFar(base, bp, k, (_r(best[0]), _r(best[1])))
 
     def build(self):
-        prof = _scaled(dict(self.base_params.build().profile), self.stretch)
+        prof = _scaled(self.base_params.build().profile, self.stretch)
         return Draft(_moved(prof, 0.0, (-self.axis_mm[0], -self.axis_mm[1])), 1)
 
 
