@@ -32,7 +32,7 @@ sys.path.insert(0, str(ROOT))
 def objects_of(d: Path) -> list[str]:
     """Object names with live episodes in dataset directory `d`, sorted."""
     with sqlite3.connect(f"file:{d / 'index.sqlite'}?mode=ro", uri=True) as c:
-        return sorted(r[0] for r in c.execute("select distinct object from episodes where deleted = 0"))
+        return sorted(r[0] for r in c.execute("select distinct object from episodes where deleted is null"))
 
 
 def main() -> int:
