@@ -283,6 +283,100 @@ def collect_sweep(wc: Workcell, out_dir: str | Path, n_samples: int, goal: GoalR
             "sim_time_s": round(col.samples / cfg.hz, 2), "divergences": len(wc.divergences)}
 
 
+class BackgroundSweep:
+    """`collect_sweep` in a spawned process of its own, so that the caller's other work (in
+    fine-tuning: the wiggle, the policy's first rollouts and the before-evaluation) runs on
+    another core meanwhile. The process imports MuJoCo, not torch (about 0.4 s to start),
+    builds its own Workcell of `spec` with `wc_cfg` and `wc_seed`, randomises the scene with
+    `default_rng(scene_seed)` as the caller did before registering its goal, and refuses to
+    collect unless its socket then stands at `socket_pose` (world, m / rad, (4,)).
+
+    `samples` is the count so far; `result(...)` waits, forwarding progress and a cancel
+    (the process keeps what it captured, as `collect_sweep` does), and returns
+    `collect_sweep`'s dict or raises RuntimeError naming why the process failed.
+    """
+
+    def __init__(self, spec, wc_cfg, wc_seed: int, scene_seed: int, socket_pose, out_dir: str | Path,
+                 n_samples: int, goal: GoalRecord, *, seed: int, cfg: CollectConfig):
+        import multiprocessing as mp
+
+        ctx = mp.get_context("spawn")          # never fork a process that may hold threads
+        self.n_samples = int(n_samples)
+        self._done = ctx.Value("i", 0)
+        self._cancel = ctx.Event()
+        self._out = ctx.Queue()
+        self._proc = ctx.Process(
+            target=_background_sweep_main, daemon=True, name="studio-sweep",
+            args=(spec, wc_cfg.to_dict(), int(wc_seed), int(scene_seed),
+                  [float(x) for x in socket_pose], str(out_dir), self.n_samples, goal.to_dict(), int(seed),
+                  asdict(cfg), self._done, self._cancel, self._out))
+        self._proc.start()
+
+    @property
+    def samples(self) -> int:
+        return int(self._done.value)
+
+    def cancel(self) -> None:
+        self._cancel.set()
+
+    def result(self, *, cancel: threading.Event | None = None, progress: Progress | None = None,
+               poll_s: float = 0.2) -> dict:
+        import queue
+
+        while True:
+            if cancel is not None and cancel.is_set():
+                self._cancel.set()
+            try:
+                kind, value = self._out.get(timeout=poll_s)
+                break
+            except queue.Empty:
+                if progress is not None:
+                    progress(self.samples, self.n_samples, {})
+                if not self._proc.is_alive():
+                    try:                       # it may have answered just before it ended
+                        kind, value = self._out.get(timeout=1.0)
+                        break
+                    except queue.Empty:
+                        raise RuntimeError(f"the sweep collection process ended with exit code "
+                                           f"{self._proc.exitcode} and no result") from None
+        self._proc.join(timeout=10)
+        if kind == "error":
+            raise RuntimeError(f"the sweep collection process failed: {value}")
+        return value
+
+    def close(self) -> None:
+        """Stop the process if it still runs (what it wrote so far stays)."""
+        if self._proc.is_alive():
+            self._cancel.set()
+            self._proc.join(timeout=10)
+            if self._proc.is_alive():
+                self._proc.kill()
+                self._proc.join(timeout=5)
+
+
+def _background_sweep_main(spec, wc_cfg: dict, wc_seed: int, scene_seed: int, socket_pose: list,
+                           out_dir: str, n_samples: int, goal: dict, seed: int, cfg: dict,
+                           done, cancel, out) -> None:
+    try:
+        from sim.scene import WorkcellConfig
+
+        wc = Workcell(spec, WorkcellConfig.from_dict(wc_cfg), seed=wc_seed)
+        wc.randomize(np.random.default_rng(scene_seed))
+        if not np.allclose(wc.socket_pose, socket_pose, atol=1e-9):
+            raise RuntimeError(f"the scene of seed {scene_seed} puts the socket at {wc.socket_pose.tolist()}, "
+                               f"not at the caller's {socket_pose}")
+
+        def prog(d: int, tot: int, info: dict) -> None:
+            done.value = int(d)
+
+        r = collect_sweep(wc, out_dir, n_samples, GoalRecord(**goal), seed=seed, cfg=CollectConfig(**cfg),
+                          progress=prog, cancel=cancel)
+        done.value = int(r["samples"])
+        out.put(("result", r))
+    except BaseException as e:  # noqa: BLE001 - reported to the caller, who raises it
+        out.put(("error", f"{type(e).__name__}: {e}"))
+
+
 # ------------------------------------------------------------------------ wiggle
 def scripted_wiggle(goal: np.ndarray, top_z: float, depth: float, rng: np.random.Generator,
                     region: WiggleRegion | None = None, rub_power: float = 2.0,

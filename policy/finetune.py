@@ -9,6 +9,9 @@ Stages (each reported through `progress(stage, done, total, info)` and cancellab
   rollouts  the policy's own c2f attempts at that socket (25 %, "rollout" episodes
             labelled from the registered goal), in rollout_rounds rounds, each before a
             train round (info carries "round"/"rounds")
+            With `parallel_collect` (the default) the sweep runs in a process of its own
+            while this one wiggles, collects round 1's rollouts and evaluates before, so
+            those stages' reports interleave with the sweep's "collect" ones.
   train     fine-tune from the init checkpoint (its Δp normalisation kept); the step count
             runs over all rounds
   eval      before (init) and after (fine-tuned), same trial seeds, c2f controller, at the
@@ -25,7 +28,7 @@ from typing import Callable
 
 import numpy as np
 
-from data.collect import CollectConfig, collect_sweep, collect_wiggle
+from data.collect import BackgroundSweep, CollectConfig, collect_sweep, collect_wiggle
 from data.goal import register_auto
 from sim.objects import ObjectSpec
 from sim.scene import WorkcellConfig
@@ -74,6 +77,10 @@ class FinetuneConfig:
     device: str = "auto"
     threads: int = 0                  # torch CPU threads (0 = all cores)
     skip_before: bool = False         # the before-evaluation can be skipped to save time
+    # The sweep in a spawned process of its own (data.collect.BackgroundSweep) while this
+    # one wiggles, collects the first round's rollouts and runs the before-evaluation: one
+    # collection unit keeps one core busy (docs/SCALE.md). False: all of it in turn, in here.
+    parallel_collect: bool = True
     eval_random_socket: bool = False  # also evaluate after with the socket moved per trial
     yaw_weight: float = 4.0           # weight of the Δψ loss term, as in the generalist's last stage
     # Encoder stages kept as the generalist has them (TrainConfig.freeze_stages; 0 = train all):
@@ -133,7 +140,7 @@ def finetune(spec: ObjectSpec, init_ckpt: str | Path, out_ckpt: str | Path, work
             raise Cancelled()
 
     # register
-    t = time.time()
+    t = t_start = time.time()
     prog("register", 0, 1, {})
     # The targeted data must look like what the policy was trained on: its cameras.
     wc = Workcell(spec, WorkcellConfig(**camera), seed=cfg.seed)
@@ -161,15 +168,6 @@ def finetune(spec: ObjectSpec, init_ckpt: str | Path, out_ckpt: str | Path, work
         data_dir.rename(stale)
         prog("collect", 0, n_total, {"moved_previous_data": str(stale)})
     n_collect = n_sweep + n_wiggle
-    r1 = collect_sweep(wc, data_dir, n_sweep, goal, seed=cfg.seed, cfg=ccfg, cancel=cancel,
-                       progress=lambda d, tot, i: prog("collect", d, n_collect, {}))
-    check()
-    r2 = collect_wiggle(wc, data_dir, n_wiggle, goal, seed=cfg.seed + 1, cfg=ccfg, cancel=cancel,
-                        progress=lambda d, tot, i: prog("collect", r1["samples"] + d, n_collect, {}))
-    check()
-    times["collect_s"] = round(time.time() - t, 2)
-
-    # eval before (same seeds as after)
     # The paper's use: the goal is registered for this socket where it stands, so before and
     # after are measured at that socket pose (start pose, distractors, lights and table
     # re-drawn per trial). `eval_random_socket` adds an after-run with the socket moved to a
@@ -183,38 +181,79 @@ def finetune(spec: ObjectSpec, init_ckpt: str | Path, out_ckpt: str | Path, work
                                 on_trial=lambda name, k, s: prog(stage, k + 1, cfg.eval_trials, {"success": s["success"]}))
         return rows[0], trials
 
+    rounds = max(1, int(cfg.rollout_rounds)) if n_rollout > 0 else 1
+    r3 = {"samples": 0, "attempts": 0, "successes": 0}
+
+    def rollouts(r: int, policy) -> None:
+        """Round r's share of the rollout frames, by `policy` (the last round's model)."""
+        want = (n_rollout * (r + 1)) // rounds - (n_rollout * r) // rounds
+        if want <= 0:
+            return
+        done0 = r3["samples"]
+        prog("rollouts", done0, n_rollout, {"round": r + 1, "rounds": rounds})
+        # Attempt k of round r has trial seed 1000 * rs + k with rs >= ROLLOUT_SEED_BASE,
+        # above every evaluation seed (1000 * eval_seed + t, eval_seed < the base, checked
+        # in FinetuneConfig): no start pose and scene draw is trained on and then scored.
+        rs = rollout_seed(cfg.seed, r)
+        rr = collect_rollouts(wc, data_dir, want, goal, PolicyPredictor(policy, seed=rs),
+                              seed=rs, cfg=ccfg, cancel=cancel,
+                              rollout=RolloutConfig(controller="c2f", max_iters=cfg.rollout_max_iters),
+                              progress=lambda d, tot, i: prog("rollouts", done0 + d, n_rollout,
+                                                              {**i, "round": r + 1, "rounds": rounds}))
+        for k in r3:
+            r3[k] += rr[k]
+
     before = None
-    if not cfg.skip_before:
-        t = time.time()
-        before, _ = evaluate(pol0, "eval_before")
-        times["eval_before_s"] = round(time.time() - t, 2)
+    first_rollouts_done = False
+    if cfg.parallel_collect:
+        # Sweep there; wiggle, round 1's rollouts (the init policy's) and the before-
+        # evaluation here meanwhile. The wiggle then sees the registration's lights and
+        # table rather than the sweep's last ones.
+        bg = BackgroundSweep(spec, wc.cfg, cfg.seed, cfg.seed, socket_pose, data_dir, n_sweep, goal,
+                             seed=cfg.seed, cfg=ccfg)
+        try:
+            r2 = collect_wiggle(wc, data_dir, n_wiggle, goal, seed=cfg.seed + 1, cfg=ccfg, cancel=cancel,
+                                progress=lambda d, tot, i: prog("collect", bg.samples + d, n_collect, {}))
+            check()
+            rollouts(0, pol0)
+            first_rollouts_done = True
+            check()
+            if not cfg.skip_before:
+                te = time.time()
+                before, _ = evaluate(pol0, "eval_before")
+                times["eval_before_s"] = round(time.time() - te, 2)
+                check()
+            tw = time.time()
+            r1 = bg.result(cancel=cancel, progress=lambda d, tot, i: prog("collect", d + r2["samples"], n_collect, {}))
+            times["sweep_wait_s"] = round(time.time() - tw, 2)
+        finally:
+            bg.close()
         check()
+        times["collect_s"] = round(time.time() - t - times.get("eval_before_s", 0.0), 2)
+    else:
+        r1 = collect_sweep(wc, data_dir, n_sweep, goal, seed=cfg.seed, cfg=ccfg, cancel=cancel,
+                           progress=lambda d, tot, i: prog("collect", d, n_collect, {}))
+        check()
+        r2 = collect_wiggle(wc, data_dir, n_wiggle, goal, seed=cfg.seed + 1, cfg=ccfg, cancel=cancel,
+                            progress=lambda d, tot, i: prog("collect", r1["samples"] + d, n_collect, {}))
+        check()
+        times["collect_s"] = round(time.time() - t, 2)
+        if not cfg.skip_before:         # the same seeds as after
+            te = time.time()
+            before, _ = evaluate(pol0, "eval_before")
+            times["eval_before_s"] = round(time.time() - te, 2)
+            check()
 
     # rollouts + train, in rounds: round r collects its share of the rollout frames with
     # the policy of round r - 1 (the init policy first), then trains on everything so far.
-    rounds = max(1, int(cfg.rollout_rounds)) if n_rollout > 0 else 1
-    r3 = {"samples": 0, "attempts": 0, "successes": 0}
     times["train_s"] = 0.0
     summary: dict = {}
     round_summaries: list[dict] = []
     policy_r, init_r = pol0, init_ckpt
     for r in range(rounds):
-        t = time.time()
-        want = (n_rollout * (r + 1)) // rounds - (n_rollout * r) // rounds
-        if want > 0:
-            done0 = r3["samples"]
-            prog("rollouts", done0, n_rollout, {"round": r + 1, "rounds": rounds})
-            # Attempt k of round r has trial seed 1000 * rs + k with rs >= ROLLOUT_SEED_BASE,
-            # above every evaluation seed (1000 * eval_seed + t, eval_seed < the base, checked
-            # in FinetuneConfig): no start pose and scene draw is trained on and then scored.
-            rs = rollout_seed(cfg.seed, r)
-            rr = collect_rollouts(wc, data_dir, want, goal, PolicyPredictor(policy_r, seed=rs),
-                                  seed=rs, cfg=ccfg, cancel=cancel,
-                                  rollout=RolloutConfig(controller="c2f", max_iters=cfg.rollout_max_iters),
-                                  progress=lambda d, tot, i: prog("rollouts", done0 + d, n_rollout,
-                                                                  {**i, "round": r + 1, "rounds": rounds}))
-            for k in r3:
-                r3[k] += rr[k]
+        if not (r == 0 and first_rollouts_done):
+            t = time.time()
+            rollouts(r, policy_r)
             times["collect_s"] = round(times["collect_s"] + time.time() - t, 2)
             check()
         t = time.time()
@@ -223,9 +262,12 @@ def finetune(spec: ObjectSpec, init_ckpt: str | Path, out_ckpt: str | Path, work
         ds.extra_recipe = {"finetune_of": str(init_ckpt), "object": spec.name, "goal": goal.to_dict(),
                            "round": r + 1, "rounds": rounds}
         steps = (cfg.steps * (r + 1)) // rounds - (cfg.steps * r) // rounds
+        last = r + 1 == rounds
+        # No saves but each round's last (a fine-tune restarts, it does not resume), and a
+        # validation only after the last round: neither changes the weights.
         tcfg = TrainConfig(steps=steps, batch=cfg.batch, lr=cfg.lr, warmup=min(50, steps // 10),
-                           device=cfg.device, seed=cfg.seed, ckpt_every=max(50, steps // 4),
-                           threads=cfg.threads, val_every=steps, show_progress=False, resume=False,
+                           device=cfg.device, seed=cfg.seed, ckpt_every=0,
+                           threads=cfg.threads, val_every=steps if last else 0, show_progress=False, resume=False,
                            yaw_weight=cfg.yaw_weight, freeze_stages=cfg.freeze_stages)
         done_steps = (cfg.steps * r) // rounds
         summary = train(tcfg, None, ds, out_ckpt, init_ckpt=init_r, cancel=cancel,
@@ -244,7 +286,10 @@ def finetune(spec: ObjectSpec, init_ckpt: str | Path, out_ckpt: str | Path, work
     pol1, _ = load_checkpoint(out_ckpt)
     after, trials = evaluate(pol1, "eval_after")
     times["eval_after_s"] = round(time.time() - t, 2)
-    times["total_s"] = round(sum(times.values()), 2)
+    # Wall time from registration on (as the stages' sum was before the overlap: with
+    # parallel_collect the before-evaluation runs inside the collection, and collect_s is
+    # that phase's wall time less it).
+    times["total_s"] = round(time.time() - t_start, 2)
     after_random = None
     if cfg.eval_random_socket:
         check()

@@ -74,6 +74,37 @@ def test_registration_tries_again_where_a_tight_fit_jams():
     wc.close()
 
 
+def test_background_sweep_collects_in_its_own_process_and_refuses_another_scene(tmp_path):
+    """The sweep of fine-tuning's parallel collection: a spawned process rebuilds the
+    caller's scene from its seeds, collects there and reports; a socket pose that its scene
+    does not reproduce is refused with both poses named, and nothing is written."""
+    from data.collect import BackgroundSweep
+    from data.index import DatasetIndex
+
+    spec = resolve_object("rectangle")
+    wc = Workcell(spec, seed=3)
+    rng = np.random.default_rng(3)
+    wc.randomize(rng)
+    goal = register_auto(wc, rng)
+    cfg = CollectConfig(shuffle_appearance=True, shuffle_every=4)
+    bg = BackgroundSweep(spec, wc.cfg, 3, 3, wc.socket_pose, tmp_path / "d", 40, goal, seed=5, cfg=cfg)
+    seen = []
+    r = bg.result(progress=lambda d, tot, i: seen.append(d))
+    bg.close()
+    assert r["kind"] == "sweep" and r["samples"] == 40 and bg.samples == 40
+    with DatasetIndex(tmp_path / "d") as ix:
+        rows = ix.episodes()
+        assert [x.kind for x in rows] == ["sweep"] and rows[0].samples == 40
+        assert np.allclose(rows[0].p_goal, goal.p_goal)
+    moved = wc.socket_pose + np.array([0.01, 0.0, 0.0, 0.0])
+    bad = BackgroundSweep(spec, wc.cfg, 3, 3, moved, tmp_path / "e", 40, goal, seed=5, cfg=cfg)
+    with pytest.raises(RuntimeError, match=r"the scene of seed 3 puts the socket at .* not at the caller's"):
+        bad.result()
+    bad.close()
+    assert not (tmp_path / "e").exists() or not any((tmp_path / "e").iterdir())
+    wc.close()
+
+
 def _record_captures(wc):
     """Wrap render() to log the simulator's TCP pose at every capture."""
     log = []

@@ -265,7 +265,7 @@ def cmd_finetune(a) -> int:
         cfg = FinetuneConfig(steps=a.steps, lr=a.lr, eval_trials=a.eval_trials, seed=a.seed, device=a.device,
                              sim_minutes=a.sim_minutes, skip_before=a.skip_before, yaw_weight=a.yaw_weight,
                              rollout_fraction=a.rollout_fraction, rollout_rounds=a.rollout_rounds,
-                             freeze_stages=a.freeze_stages)
+                             freeze_stages=a.freeze_stages, parallel_collect=a.parallel_collect)
     except ValueError as e:
         die(f"finetune: {e}")
     last = {"stage": None}
@@ -322,6 +322,9 @@ def register(sub, groups) -> None:
     config_arg(s, FinetuneConfig, "freeze_stages",
                "keep the first K encoder stages (stem, layer1, ...) as the init checkpoint has them")
     config_arg(s, FinetuneConfig, "skip_before", "skip the zero-shot evaluation before fine-tuning")
+    config_arg(s, FinetuneConfig, "parallel_collect",
+               "collect the sweep in this process after the wiggle, instead of in a second process "
+               "beside the wiggle, the first rollouts and the before-evaluation")
     config_arg(s, FinetuneConfig, "seed")
     config_arg(s, FinetuneConfig, "device", choices=devices)
     s.add_argument("--json", default=None)

@@ -279,7 +279,8 @@ def finetune(payload: dict, progress, cancel) -> dict:
                          batch=p["batch"], lr=p["lr"], eval_trials=p["eval_trials"], eval_seed=p["eval_seed"],
                          seed=payload["scene_seed"], skip_before=p["skip_before"],
                          yaw_weight=p.get("yaw_weight", FinetuneConfig.yaw_weight),
-                         freeze_stages=p.get("freeze_stages", FinetuneConfig.freeze_stages), **kw)
+                         freeze_stages=p.get("freeze_stages", FinetuneConfig.freeze_stages),
+                         parallel_collect=p.get("parallel_collect", False), **kw)
     res = run_finetune(_spec(payload), payload["init"], payload["out"], payload["work_dir"], cfg, cancel=cancel,
                        progress=lambda stage, d, t, info: progress(d, t, stage, **info))
     res["checkpoint"] = p["out"]
