@@ -69,8 +69,10 @@ def _submit(api, kind: str, params: dict) -> str:
     return r.json()["id"]
 
 
-def _watch(api, job_id: str, until=None, timeout: float = 120.0) -> set[str]:
-    """Poll a job until it ends or until(job) is true; the Ray process titles seen meanwhile."""
+def _watch(api, job_id: str, until=None, timeout: float = 300.0) -> set[str]:
+    """Poll a job until it ends or until(job) is true; the Ray process titles seen meanwhile.
+    The timeout is generous: on 2 cores shared with a training these jobs took over 120 s
+    once (a slow job is not what these tests check; a stuck one still fails)."""
     seen: set[str] = set()
     end = time.monotonic() + timeout
     while time.monotonic() < end:
@@ -86,7 +88,7 @@ def test_eval_job_on_two_workers_matches_one(api):
     """The policy path: the checkpoint by name, each actor loading it itself (the direct
     controller: one policy call per trial, so the sampler's noise shows in every record)."""
     params = {"controller": "direct", "checkpoint": "tiny", "trials": 3, "seed": 4, "objects": ["rectangle", "type-c"]}
-    one = wait_job(api, _submit(api, "eval", params), 120)
+    one = wait_job(api, _submit(api, "eval", params), 300)
     jid = _submit(api, "eval", {**params, "workers": 2})
     seen = _watch(api, jid)
     two = wait_job(api, jid, 10)
