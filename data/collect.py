@@ -300,6 +300,9 @@ class BackgroundSweep:
                  n_samples: int, goal: GoalRecord, *, seed: int, cfg: CollectConfig):
         import multiprocessing as mp
 
+        if mp.current_process().daemon:
+            raise RuntimeError("BackgroundSweep: a daemonic process (a studio job's) may not start one of its own; "
+                               "collect in turn there (FinetuneConfig.parallel_collect = False)")
         ctx = mp.get_context("spawn")          # never fork a process that may hold threads
         self.n_samples = int(n_samples)
         self._done = ctx.Value("i", 0)

@@ -313,12 +313,12 @@ def test_train_eval_finetune_jobs(api):
         "steps": 1, "rollout_rounds": 2}}), 400)
     r = api.post("/api/jobs", json={"kind": "finetune", "params": {
         "init": "tiny", "out": "ft", "sim_minutes": 0.05, "steps": 2, "batch": 4, "eval_trials": 1,
-        "yaw_weight": 2.0, "load_after": False, "parallel_collect": True}}).json()
+        "yaw_weight": 2.0, "load_after": False}}).json()
     j = wait_job(api, r["id"], 400)
     assert j["state"] == "succeeded", j
     res = j["result"]
-    # the sweep came from the second process, the rest from the job's own
-    assert res["config"]["parallel_collect"] and "sweep_wait_s" in res["stage_wall_s"]
+    # a job collects in turn, in its own process (a daemonic one may not start another)
+    assert not res["config"]["parallel_collect"] and "sweep_wait_s" not in res["stage_wall_s"]
     assert min(res["samples_by_kind"].values()) > 0
     assert res["before"]["trials"] == 1 and res["after"]["trials"] == 1
     assert res["config"]["yaw_weight"] == 2.0 and res["config"]["steps"] == 2

@@ -105,9 +105,6 @@ class FinetuneParams(_Params):
     eval_trials: int = Field(FinetuneConfig.eval_trials, ge=1, le=200)
     eval_seed: int = Field(FinetuneConfig.eval_seed, ge=0, le=ROLLOUT_SEED_BASE - 1)
     skip_before: bool = FinetuneConfig.skip_before
-    # Off in the studio, unlike the CLI: a second collection process would take the core
-    # that threads = 1 leaves to the live scene.
-    parallel_collect: bool = Field(False, description="collect the sweep in a second process (one more core)")
     threads: Threads = 1
     load_after: bool = True
 
