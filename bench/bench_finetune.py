@@ -1,7 +1,7 @@
 """One-click fine-tuning end to end (issue 14): the same `studio finetune` with all of its
-collection in one process, in turn (`--no-parallel-collect`, the baseline), and with the
-sweep in a second process beside the wiggle, the first rollouts and the before-evaluation
-(the default), in the same run, through the real CLI, the variants alternating per object.
+collection in one process, in turn (the default, the baseline), and with the sweep in a
+second process beside the wiggle, the first rollouts and the before-evaluation
+(`--parallel-collect`), in the same run, through the real CLI, the variants alternating per object.
 Prints JSON; --out writes it.
 
     python bench/bench_finetune.py --objects round-1,doughnut --out results/bench/finetune.json
@@ -26,7 +26,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 ENV = dict(os.environ, MUJOCO_GL="egl")
-VARIANTS = (("serial", ["--no-parallel-collect"]), ("parallel", []))
+VARIANTS = (("serial", []), ("parallel", ["--parallel-collect"]))
 
 
 def run(obj: str, out: Path, extra: list[str]) -> tuple[float, dict]:

@@ -9,7 +9,7 @@ Stages (each reported through `progress(stage, done, total, info)` and cancellab
   rollouts  the policy's own c2f attempts at that socket (25 %, "rollout" episodes
             labelled from the registered goal), in rollout_rounds rounds, each before a
             train round (info carries "round"/"rounds")
-            With `parallel_collect` (the default) the sweep runs in a process of its own
+            With `parallel_collect` the sweep runs in a process of its own
             while this one wiggles, collects round 1's rollouts and evaluates before, so
             those stages' reports interleave with the sweep's "collect" ones.
   train     fine-tune from the init checkpoint (its Δp normalisation kept); the step count
@@ -79,8 +79,10 @@ class FinetuneConfig:
     skip_before: bool = False         # the before-evaluation can be skipped to save time
     # The sweep in a spawned process of its own (data.collect.BackgroundSweep) while this
     # one wiggles, collects the first round's rollouts and runs the before-evaluation: one
-    # collection unit keeps one core busy (docs/SCALE.md). False: all of it in turn, in here.
-    parallel_collect: bool = True
+    # collection unit keeps one core busy (docs/SCALE.md). Off by default: on the fine-tune
+    # table's five objects it was 1.0-2.1x faster end to end, but its after-table was 48/50
+    # against 50/50 in turn (docs/RESULTS.md, "Session 18").
+    parallel_collect: bool = False
     eval_random_socket: bool = False  # also evaluate after with the socket moved per trial
     yaw_weight: float = 4.0           # weight of the Δψ loss term, as in the generalist's last stage
     # Encoder stages kept as the generalist has them (TrainConfig.freeze_stages; 0 = train all):

@@ -336,3 +336,26 @@ def test_finetune_config_refuses_fractions_over_one_and_zero_rounds():
                         "/nonexistent/x.safetensors", "--rollout-fraction", "0.9"],
                        capture_output=True, text=True, env=ENV, timeout=120)
     assert p.returncode == 2 and "rollout_fraction" in p.stderr
+
+
+def test_finetune_with_the_sweep_in_a_second_process(tiny_ckpt, tmp_path):
+    """parallel_collect: the sweep's frames come from the spawned process, the wiggle's and
+    the rollouts' from this one, all into one dataset the training reads; the wall time
+    counts the before-evaluation once, inside the collection phase."""
+    from policy.finetune import FinetuneConfig, finetune
+    from sim.objects import resolve_object
+
+    cfg = FinetuneConfig(sim_minutes=0.1, steps=2, batch=4, eval_trials=1, rollout_max_iters=3,
+                         parallel_collect=True, threads=1)
+    stages = []
+    res = finetune(resolve_object("rectangle"), tiny_ckpt, tmp_path / "ft.safetensors", tmp_path / "work", cfg,
+                   progress=lambda st, d, t, i: stages.append(st))
+    n = res["samples_by_kind"]
+    assert n == {"sweep": 50, "wiggle": 18, "rollout": 22}, n
+    t = res["stage_wall_s"]
+    assert {"sweep_wait_s", "collect_s", "eval_before_s", "train_s", "eval_after_s"} <= set(t)
+    assert t["total_s"] >= t["collect_s"] + t["eval_before_s"] + t["train_s"] - 0.5
+    assert {"collect", "rollouts", "eval_before", "train", "eval_after"} <= set(stages)
+    assert res["before"]["trials"] == res["after"]["trials"] == 1
+    kinds = sorted(p.name.split("_")[1] for p in (tmp_path / "work" / "data").glob("*.mcap"))
+    assert kinds == ["rollout", "rollout", "sweep", "wiggle"], kinds

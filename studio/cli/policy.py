@@ -323,8 +323,8 @@ def register(sub, groups) -> None:
                "keep the first K encoder stages (stem, layer1, ...) as the init checkpoint has them")
     config_arg(s, FinetuneConfig, "skip_before", "skip the zero-shot evaluation before fine-tuning")
     config_arg(s, FinetuneConfig, "parallel_collect",
-               "collect the sweep in this process after the wiggle, instead of in a second process "
-               "beside the wiggle, the first rollouts and the before-evaluation")
+               "collect the sweep in a second process beside the wiggle, the first rollouts and the "
+               "before-evaluation (faster; see docs/SCALE.md for its after-table)")
     config_arg(s, FinetuneConfig, "seed")
     config_arg(s, FinetuneConfig, "device", choices=devices)
     s.add_argument("--json", default=None)

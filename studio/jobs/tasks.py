@@ -280,8 +280,8 @@ def finetune(payload: dict, progress, cancel) -> dict:
                          seed=payload["scene_seed"], skip_before=p["skip_before"],
                          yaw_weight=p.get("yaw_weight", FinetuneConfig.yaw_weight),
                          freeze_stages=p.get("freeze_stages", FinetuneConfig.freeze_stages),
-                         # serial here: a job runs in a daemonic process, which may not start
-                         # one of its own, and the second core is the live scene's
+                         # never in parallel here: a job runs in a daemonic process, which may
+                         # not start one of its own, and the second core is the live scene's
                          parallel_collect=False, **kw)
     res = run_finetune(_spec(payload), payload["init"], payload["out"], payload["work_dir"], cfg, cancel=cancel,
                        progress=lambda stage, d, t, info: progress(d, t, stage, **info))
