@@ -319,9 +319,6 @@ class BackgroundSweep:
     def samples(self) -> int:
         return int(self._done.value)
 
-    def cancel(self) -> None:
-        self._cancel.set()
-
     def result(self, *, cancel: threading.Event | None = None, progress: Progress | None = None,
                poll_s: float = 0.2) -> dict:
         import queue

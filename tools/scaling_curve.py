@@ -18,7 +18,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import sqlite3
 import subprocess
 import sys
 from pathlib import Path
@@ -31,8 +30,10 @@ sys.path.insert(0, str(ROOT))
 
 def objects_of(d: Path) -> list[str]:
     """Object names with live episodes in dataset directory `d`, sorted."""
-    with sqlite3.connect(f"file:{d / 'index.sqlite'}?mode=ro", uri=True) as c:
-        return sorted(r[0] for r in c.execute("select distinct object from episodes where deleted is null"))
+    from data.index import DatasetIndex
+
+    with DatasetIndex(d, refresh=False) as ix:
+        return sorted({row.object for row in ix.episodes()})
 
 
 def main() -> int:
