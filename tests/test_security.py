@@ -80,9 +80,10 @@ def test_cross_origin_and_rebinding_refused_on_the_page_websocket(server):
         with pytest.raises(websockets.exceptions.InvalidStatus) as e:
             asyncio.run(ws(hdr))
         assert e.value.response.status_code == 403, hdr
-    with httpx.Client(timeout=10) as c:
-        assert c.get(server.page).status_code == 200
-        assert c.get(server.page, headers={"Host": f"evil.example:{server.port}"}).status_code == 403
+    # one connection per request: the page's HTTP server (websockets) closes each after its
+    # response, and a pooled connection reused after that close reads "disconnected"
+    assert httpx.get(server.page, timeout=10).status_code == 200
+    assert httpx.get(server.page, headers={"Host": f"evil.example:{server.port}"}, timeout=10).status_code == 403
 
 
 def test_body_size_limit(api):

@@ -32,6 +32,7 @@ import math
 import multiprocessing as mp
 import os
 import queue
+import select
 import signal
 import threading
 import time
@@ -51,24 +52,38 @@ class JobProcessError(RuntimeError):
 
 
 def _die_with_parent(parent_pid: int, cancel) -> None:
-    """Parent gone (SIGTERM from the kernel, or the watchdog sees a new parent pid): set
-    cancel, and let the kernel end the process CHILD_GRACE_S later (SIGALRM at its default
-    action: it works whatever the task is doing, no Python code has to run for it)."""
-    armed = threading.Lock()
+    """Parent gone (SIGTERM from the kernel, or the watchdog sees a new parent pid): arm
+    ``alarm(CHILD_GRACE_S)`` (SIGALRM at its default action: it ends the process whatever the
+    task is doing, no Python code has to run for it) and set cancel.
 
-    def parent_gone() -> None:
-        if not armed.acquire(blocking=False):
-            return                         # already armed (the signal and the watchdog both saw it)
-        cancel.set()
-        signal.alarm(int(math.ceil(CHILD_GRACE_S)))   # any thread may set the process's alarm
+    The SIGTERM handler does only signal-safe work (it runs in the main thread, which may
+    hold cancel's lock inside ``cancel.is_set()``: setting cancel there could deadlock); it
+    wakes the watchdog thread, which sets cancel. It also switches SIGTERM to SIG_IGN: the
+    kernel sends the parent-death signal again each time the child is reparented from one
+    dying thread of the server to another, and the interpreter's finalisation puts a Python
+    handler back to SIG_DFL, so a late repeat would end a child that had closed its files
+    with -SIGTERM instead of 0."""
+    armed = threading.Lock()
+    wake_r, wake_w = os.pipe()
+
+    def arm() -> None:
+        if armed.acquire(blocking=False):      # once: a second alarm() would restart the grace
+            signal.alarm(int(math.ceil(CHILD_GRACE_S)))
+
+    def on_sigterm(signum, frame) -> None:
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
+        arm()
+        os.write(wake_w, b"x")
 
     def watch() -> None:
         while os.getppid() == parent_pid:
-            time.sleep(PARENT_POLL_S)
-        parent_gone()
+            if select.select([wake_r], [], [], PARENT_POLL_S)[0]:
+                break
+        arm()
+        cancel.set()
 
     signal.signal(signal.SIGALRM, signal.SIG_DFL)
-    signal.signal(signal.SIGTERM, lambda signum, frame: parent_gone())
+    signal.signal(signal.SIGTERM, on_sigterm)
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGHUP, signal.SIG_IGN)
     if os.environ.get(NO_PDEATHSIG_ENV) != "1":    # a test switches it off to check the watchdog alone
