@@ -52,9 +52,13 @@ def write(path: Path, n: int, *, object_name="usb-a", symmetry=2, hz=15.0, tags=
 
 
 @pytest.fixture(scope="session")
-def lerobot_python() -> str:
-    """The python of .venv-lerobot, built (first time: ~2.5 min) or reused by the script."""
+def lerobot_python(lerobot_background_build) -> str:
+    """The python of .venv-lerobot, built (first time: ~2.5 min) or reused by the script.
+    conftest.py starts the build in the background when the run begins: wait for it, then the
+    script (a no-op once built) names the python."""
     t0 = time.time()
+    bg = lerobot_background_build(timeout=1200)
+    assert bg is None or bg[0] == 0, f"tools/lerobot_venv.sh (background) failed:\n{bg[1][-4000:]}"
     r = subprocess.run(["bash", str(ROOT / "tools" / "lerobot_venv.sh")], capture_output=True, text=True,
                        timeout=1200, cwd=ROOT)
     assert r.returncode == 0, f"tools/lerobot_venv.sh failed:\n{r.stderr[-4000:]}"
