@@ -89,9 +89,21 @@ def test_each_group_module_declares_the_commands_it_registers():
 
 
 def test_commands_without_a_policy_start_without_torch():
-    """`studio objects` and `studio sim` need neither torch nor the policy's configs: the
-    CLI registers only their own group modules (2-3 s of imports saved per call)."""
-    code = ("import sys; from studio.cli import main; rc = main(['objects', 'families']); "
+    """`studio objects`, `studio sim` and `studio collect sweep|wiggle|dataset` need neither
+    torch nor the policy's configs: the CLI registers only their own group modules, and of
+    the shared `collect` group only the module of the subcommand (2-3 s of imports saved per
+    call); `studio collect rollouts` and a bare `studio collect --help` still get the policy's."""
+    from studio.cli import GROUPS, wanted_modules
+
+    code = ("import sys; from studio.cli import main, build_parser; rc = main(['objects', 'families']); "
+            "build_parser('collect', 'dataset').parse_args(['collect', 'dataset', '--out', 'x']); "
             "sys.exit(10 + rc if 'torch' in sys.modules else rc)")
     p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=120)
     assert p.returncode == 0, (p.returncode, p.stderr[-2000:])
+    import importlib
+
+    mods = [importlib.import_module(f"studio.cli.{n}") for n in GROUPS]
+    names = lambda *a: {m.__name__.rsplit(".", 1)[1] for m in wanted_modules(mods, *a)}  # noqa: E731
+    assert names("collect", "sweep") == {"data"} and names("collect", "rollouts") == {"policy"}
+    assert names("collect", None) == names("collect", "typo") == {"data", "policy"}
+    assert names("nothing", None) == set(GROUPS)

@@ -123,6 +123,8 @@ def cmd_dataset_export_rerun(a) -> int:
 
 #: the top-level commands register() adds (studio.cli registers only the modules a command needs)
 COMMANDS = ('collect', 'dataset')
+#: the subcommands of a shared group this module adds (studio.cli.wanted_modules)
+SUBCOMMANDS = {'collect': ('sweep', 'wiggle', 'dataset')}
 
 
 def register(sub, groups) -> None:

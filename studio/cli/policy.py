@@ -292,6 +292,8 @@ def cmd_finetune(a) -> int:
 
 #: the top-level commands register() adds (studio.cli registers only the modules a command needs)
 COMMANDS = ('collect', 'finetune', 'train', 'eval')
+#: of the shared `collect` group only `rollouts` is this module's: `studio collect sweep` skips torch
+SUBCOMMANDS = {'collect': ('rollouts',)}
 
 
 def register(sub, groups) -> None:
