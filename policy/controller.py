@@ -58,7 +58,9 @@ PHASE_CONTACT = 3
 
 @dataclass
 class C2FParams:
-    """Thresholds of Algorithm 1 (SI units: m, rad, s). Defaults are the paper's.
+    """Thresholds of Algorithm 1 (SI units: m, rad, s). Defaults are the paper's, except the
+    two rules for a plug in contact that Algorithm 1 does not have, each chosen on validation
+    objects (docs/RESULTS.md): stall_to_contact and hold_while_descending (both on).
 
     xy_coarse_m: ‖Δxy‖ above this → phase 1 (2 cm).
     yaw_coarse_rad: |Δψ| above this → phase 1 (20°).
@@ -82,6 +84,14 @@ class C2FParams:
         Not in Algorithm 1. Why: pressed dz_m into the socket's top face, the arm's
         stiffness turns the commanded depth into a normal force whose friction holds the
         plug where it is, so the phase-3 step's lateral correction and wiggle barely move it.
+    hold_while_descending: a phase-3 step after a phase-3 iteration in which the measured
+        tip dropped by at least stall_m (the plug is going in) commands straight down from
+        the measured pose, without the perturbation and without the policy's lateral and yaw
+        correction (not in Algorithm 1; false = the paper). Why: in a tight fit the next
+        perturbation of up to noise_m, commanded while the plug is inside the hole, pulls it
+        out again (seen at 0.1 mm: plugs 5-8 mm in, back on the top face one step later).
+        On by default since session 19: on the 20 validation objects 67 -> 75 of 100 at
+        0.1 mm and 281 -> 292 of 300 at their own clearances (results/universe/hold_descend).
     max_steps / max_time_s: limits for the calling loop (not used by c2f_step itself).
     """
 
@@ -98,6 +108,7 @@ class C2FParams:
     stall_to_contact: bool = True
     stall_m: float = 0.001
     contact_press_m: float | None = None
+    hold_while_descending: bool = True
     max_steps: int = 60
     max_time_s: float = 60.0
 
@@ -149,7 +160,7 @@ def c2f_overrides(items) -> dict:
 
 
 def c2f_step(p, delta_p, params: C2FParams, rng: np.random.Generator, *,
-             stalled: bool = False) -> tuple[np.ndarray, int]:
+             stalled: bool = False, descending: bool = False) -> tuple[np.ndarray, int]:
     """One coarse-to-fine iteration.
 
     Args:
@@ -157,6 +168,9 @@ def c2f_step(p, delta_p, params: C2FParams, rng: np.random.Generator, *,
         delta_p: (4,) predicted Δp = p_goal ⊖ p in p's yaw frame, m / rad.
         params: thresholds.
         rng: numpy Generator for the phase-3 perturbation (only drawn from in phase 3).
+        stalled: the last phase-2/3 iteration dropped the measured tip by less than stall_m.
+        descending: the last iteration was phase 3 and dropped it by at least stall_m
+            (used by hold_while_descending only).
     Returns:
         (p_next (4,) float64 world-frame waypoint, phase 1 | 2 | 3).
     """
@@ -175,6 +189,8 @@ def c2f_step(p, delta_p, params: C2FParams, rng: np.random.Generator, *,
         z_next = max(z_next, g[2] - params.max_push_below_goal_m)
     if fine:
         return np.array([g[0], g[1], z_next, g[3]]), PHASE_FINE
+    if descending and params.hold_while_descending:
+        return np.array([p[0], p[1], z_next, p[3]]), PHASE_CONTACT     # no draw: the paper's sequence otherwise
     if params.noise_shared_xy:
         ux = uy = float(rng.uniform(-params.noise_m, params.noise_m))
     else:

@@ -235,9 +235,10 @@ class InsertionRollout:
                             if cfg.controller != "oracle" else "mean")
         if cfg.controller == "c2f":
             last = self.ticks[-1] if self.ticks else None
-            stalled = bool(last is not None and last.phase in (2, 3)
-                           and last.p_meas[2] - p[2] < cfg.c2f.stall_m)
-            p_next, phase = c2f_step(p, d, cfg.c2f, self.rng, stalled=stalled)
+            dropped = None if last is None else last.p_meas[2] - p[2]     # m, over the last iteration
+            stalled = bool(last is not None and last.phase in (2, 3) and dropped < cfg.c2f.stall_m)
+            descending = bool(last is not None and last.phase == 3 and dropped >= cfg.c2f.stall_m)
+            p_next, phase = c2f_step(p, d, cfg.c2f, self.rng, stalled=stalled, descending=descending)
         else:
             p_next, phase = direct_step(p, d), 0
         timeout = cfg.phase_timeout_s[phase - 1] if phase else cfg.baseline_timeout_s

@@ -562,6 +562,16 @@ def test_controller_phases_on_hand_made_cases():
     assert c2f_step(p, [0.02, 0.0, -0.05, 0.0], P, _rng())[1] == PHASE_FINE
     assert c2f_step(p, [0.02, 0.0, -0.05, 0.0], C2FParams(xy_coarse_m=0.015), _rng())[1] == PHASE_COARSE
     assert c2f_step(p, [0.0, 0.0, -0.05, 0.0], C2FParams(fine_z_gate_m=0.06), _rng())[1] == PHASE_CONTACT
+    # hold_while_descending: a plug going in goes straight down from where it is, with no draw;
+    # off (the paper) or not descending, the same wiggle as before from the same generator
+    d = np.array([0.001, 0.001, -0.006, 0.02])
+    paper = C2FParams(hold_while_descending=False)
+    assert P.hold_while_descending                       # the default since session 19
+    rng = _rng()
+    q, ph = c2f_step(p, d, P, rng, descending=True)
+    assert ph == PHASE_CONTACT and np.allclose(q, [p[0], p[1], p[2] - 0.005, p[3]])
+    assert np.allclose(c2f_step(p, d, P, rng)[0], c2f_step(p, d, paper, _rng())[0])
+    assert np.allclose(c2f_step(p, d, paper, _rng(), descending=True)[0], c2f_step(p, d, paper, _rng())[0])
 
 
 def test_controller_uses_oplus_in_tcp_yaw_frame():
