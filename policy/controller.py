@@ -89,9 +89,8 @@ class C2FParams:
         the measured pose, without the perturbation and without the policy's lateral and yaw
         correction (not in Algorithm 1; false = the paper). Why: in a tight fit the next
         perturbation of up to noise_m, commanded while the plug is inside the hole, pulls it
-        out again (seen at 0.1 mm: plugs 5-8 mm in, back on the top face one step later).
-        On by default since session 19: on the 20 validation objects 67 -> 75 of 100 at
-        0.1 mm and 281 -> 292 of 300 at their own clearances (results/universe/hold_descend).
+        out again. On by default: chosen on validation objects by a rule fixed before the
+        runs (docs/RESULTS.md, "Session 19"; results/universe/hold_descend).
     max_steps / max_time_s: limits for the calling loop (not used by c2f_step itself).
     """
 

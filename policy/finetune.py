@@ -79,9 +79,9 @@ class FinetuneConfig:
     skip_before: bool = False         # the before-evaluation can be skipped to save time
     # The sweep in a spawned process of its own (data.collect.BackgroundSweep) while this
     # one wiggles, collects the first round's rollouts and runs the before-evaluation: one
-    # collection unit keeps one core busy (docs/SCALE.md). Off by default: on the fine-tune
-    # table's five objects it was 1.0-2.1x faster end to end, but its after-table was 48/50
-    # against 50/50 in turn (docs/RESULTS.md, "Session 18").
+    # collection unit keeps one core busy (docs/SCALE.md). Off by default: faster, but its
+    # after-table on the fine-tune table's objects fell short of collecting in turn
+    # (docs/RESULTS.md, "Session 18").
     parallel_collect: bool = False
     eval_random_socket: bool = False  # also evaluate after with the socket moved per trial
     yaw_weight: float = 4.0           # weight of the Δψ loss term, as in the generalist's last stage

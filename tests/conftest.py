@@ -60,7 +60,11 @@ def lerobot_background_build():
 
 
 def pytest_sessionfinish(session, exitstatus):
+    import os
+
     proc = _LEROBOT_BUILD.get("proc")
     if proc is not None and proc.poll() is None:     # a run cut short: no half-built venv is stamped
         proc.terminate()
         proc.wait(30)
+    if "log" in _LEROBOT_BUILD:
+        os.unlink(_LEROBOT_BUILD["log"])
