@@ -91,6 +91,14 @@ class C2FParams:
         perturbation of up to noise_m, commanded while the plug is inside the hole, pulls it
         out again. On by default: chosen on validation objects by a rule fixed before the
         runs (docs/RESULTS.md, "Session 19"; results/universe/hold_descend).
+    hold_in_hole_m: optional depth (m) below the plug's first rest on a face (the measured tip
+        at the first stalled phase-2/3 iteration since the last phase 1) past which the plug
+        counts as inside the hole: a phase-3 step then commands straight down from the
+        measured pose, stalled or not, while the policy's |Δxy| is at most noise_m (a larger
+        one means the plug is not where it thinks, so Algorithm 1's step runs). None = off
+        (the paper). Not in Algorithm 1. Why: a plug part-way into a tight hole (fits of
+        0.1 mm and less) that stalls gets the next step's perturbation of up to noise_m and the
+        policy's yaw correction, both commanded against the hole's walls, which wedges it.
     max_steps / max_time_s: limits for the calling loop (not used by c2f_step itself).
     """
 
@@ -108,6 +116,7 @@ class C2FParams:
     stall_m: float = 0.001
     contact_press_m: float | None = None
     hold_while_descending: bool = True
+    hold_in_hole_m: float | None = None
     max_steps: int = 60
     max_time_s: float = 60.0
 
@@ -159,7 +168,8 @@ def c2f_overrides(items) -> dict:
 
 
 def c2f_step(p, delta_p, params: C2FParams, rng: np.random.Generator, *,
-             stalled: bool = False, descending: bool = False) -> tuple[np.ndarray, int]:
+             stalled: bool = False, descending: bool = False,
+             in_hole: bool = False) -> tuple[np.ndarray, int]:
     """One coarse-to-fine iteration.
 
     Args:
@@ -170,6 +180,8 @@ def c2f_step(p, delta_p, params: C2FParams, rng: np.random.Generator, *,
         stalled: the last phase-2/3 iteration dropped the measured tip by less than stall_m.
         descending: the last iteration was phase 3 and dropped it by at least stall_m
             (used by hold_while_descending only).
+        in_hole: the measured tip lies more than hold_in_hole_m below where the plug first
+            rested on a face (used by hold_in_hole_m only; the caller tracks that height).
     Returns:
         (p_next (4,) float64 world-frame waypoint, phase 1 | 2 | 3).
     """
@@ -188,6 +200,8 @@ def c2f_step(p, delta_p, params: C2FParams, rng: np.random.Generator, *,
         z_next = max(z_next, g[2] - params.max_push_below_goal_m)
     if fine:
         return np.array([g[0], g[1], z_next, g[3]]), PHASE_FINE
+    if in_hole and params.hold_in_hole_m is not None and math.hypot(d[0], d[1]) <= params.noise_m:
+        return np.array([p[0], p[1], z_next, p[3]]), PHASE_CONTACT     # no draw, as below
     if descending and params.hold_while_descending:
         return np.array([p[0], p[1], z_next, p[3]]), PHASE_CONTACT     # no draw: the paper's sequence otherwise
     if params.noise_shared_xy:

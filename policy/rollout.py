@@ -194,6 +194,7 @@ class InsertionRollout:
         self.done = False
         self.success = False
         self.perturbed_at: int | None = None
+        self._z_face: float | None = None      # see C2FParams.hold_in_hole_m
         lo, hi = self.cfg.perturb_at_iter
         self._perturb_iter = int(self.rng.integers(lo, hi + 1)) if self.cfg.perturb else None
 
@@ -238,7 +239,14 @@ class InsertionRollout:
             dropped = None if last is None else last.p_meas[2] - p[2]     # m, over the last iteration
             stalled = bool(last is not None and last.phase in (2, 3) and dropped < cfg.c2f.stall_m)
             descending = bool(last is not None and last.phase == 3 and dropped >= cfg.c2f.stall_m)
-            p_next, phase = c2f_step(p, d, cfg.c2f, self.rng, stalled=stalled, descending=descending)
+            if last is None or last.phase == PHASE_COARSE:
+                self._z_face = None         # a new approach (the socket may have moved)
+            if stalled and self._z_face is None:
+                self._z_face = float(p[2])  # m, world: the tip where the plug first rests on a face
+            in_hole = bool(cfg.c2f.hold_in_hole_m is not None and self._z_face is not None
+                           and p[2] < self._z_face - cfg.c2f.hold_in_hole_m)
+            p_next, phase = c2f_step(p, d, cfg.c2f, self.rng, stalled=stalled, descending=descending,
+                                     in_hole=in_hole)
         else:
             p_next, phase = direct_step(p, d), 0
         timeout = cfg.phase_timeout_s[phase - 1] if phase else cfg.baseline_timeout_s

@@ -572,6 +572,17 @@ def test_controller_phases_on_hand_made_cases():
     assert ph == PHASE_CONTACT and np.allclose(q, [p[0], p[1], p[2] - 0.005, p[3]])
     assert np.allclose(c2f_step(p, d, P, rng)[0], c2f_step(p, d, paper, _rng())[0])
     assert np.allclose(c2f_step(p, d, paper, _rng(), descending=True)[0], c2f_step(p, d, paper, _rng())[0])
+    # hold_in_hole_m: inside the hole, stalled or not, straight down from where it is with no
+    # draw, unless the policy puts the goal more than noise_m away; off, in_hole changes nothing
+    hole = C2FParams(hold_in_hole_m=0.003)
+    assert P.hold_in_hole_m is None
+    rng = _rng()
+    q, ph = c2f_step(p, d, hole, rng, stalled=True, in_hole=True)
+    assert ph == PHASE_CONTACT and np.allclose(q, [p[0], p[1], p[2] - 0.005, p[3]])
+    assert np.allclose(c2f_step(p, d, hole, rng, stalled=True)[0], c2f_step(p, d, P, _rng(), stalled=True)[0])
+    far = np.array([0.003, 0.001, -0.006, 0.02])           # |Δxy| 3.2 mm > noise_m
+    assert np.allclose(c2f_step(p, far, hole, _rng(), in_hole=True)[0], c2f_step(p, far, P, _rng())[0])
+    assert np.allclose(c2f_step(p, d, P, _rng(), in_hole=True)[0], c2f_step(p, d, P, _rng())[0])
 
 
 def test_controller_uses_oplus_in_tcp_yaw_frame():
@@ -673,3 +684,64 @@ def test_soup_averages_weights_and_refuses_other_normalisation(tiny_ckpt, tmp_pa
     with pytest.raises(SystemExit, match="sum to 1"):
         soup([str(tiny_ckpt), str(pb)], [0.7, 0.7], str(tmp_path / "z.safetensors"))
     assert not any((tmp_path / n).exists() for n in ("x.safetensors", "y.safetensors", "z.safetensors"))
+
+
+class _ScriptedCell:
+    """A stand-in workcell for the rollout's bookkeeping: the tip goes down as far as it is
+    sent but not below a floor that the test moves (a face, then a wedge part-way into a
+    hole), and stays 0.5 mm off the axis (friction holds it there)."""
+
+    symmetry = 1
+
+    class data:
+        time = 0.0
+
+    def __init__(self):
+        self.p = np.array([0.5, 0.0, 0.040, 0.0])
+        self.floor = 0.028
+        self.goal = np.array([0.5, 0.0005, 0.020, 0.0])
+
+    def randomize(self, rng, socket=True):
+        pass
+
+    def goal_true(self):
+        return self.goal
+
+    def teleport(self, p):
+        self.p = np.array([0.5, 0.0, 0.040, 0.0])
+
+    def axis_error_mm(self):
+        return 1.0
+
+    def tcp_pose(self):
+        return self.p.copy()
+
+    def move_to(self, q, timeout_s, on_tick=None):
+        self.data.time += 0.1
+        self.p = np.array([self.p[0], self.p[1], max(q[2], self.floor), q[3]])
+
+    def success(self):
+        return False
+
+
+def test_the_rollout_holds_a_plug_wedged_in_the_hole():
+    """hold_in_hole_m: the rollout marks where the plug first rests on a face; 3 mm below it
+    a stalled phase-3 step goes straight down from the measured pose (no wiggle), while on the
+    face it still wiggles."""
+    from policy.rollout import InsertionRollout, RolloutConfig
+
+    wc = _ScriptedCell()
+    cfg = RolloutConfig(c2f=C2FParams(hold_in_hole_m=0.003), max_iters=12)
+    r = InsertionRollout(wc, lambda a, b: ominus(wc.goal_true(), wc.tcp_pose(), 1)[None], cfg,
+                         start=np.array([0.5, 0.0, 0.040, 0.0]))
+    wc.render = lambda: (None, None)
+    for _ in range(3):              # down to the face 8 mm above the seat, then resting on it
+        r.iterate()
+    on_face = r.iterate()
+    assert on_face.phase == PHASE_CONTACT and not np.allclose(on_face.p_next[:2], on_face.p_meas[:2])
+    wc.floor = 0.024                # it slips 4 mm in, and wedges there
+    r.iterate()
+    for _ in range(3):
+        t = r.iterate()
+        assert t.phase == PHASE_CONTACT and np.allclose(t.p_next[:2], t.p_meas[:2]) and t.p_next[3] == t.p_meas[3]
+        assert t.p_next[2] == pytest.approx(t.p_meas[2] - 0.005)
