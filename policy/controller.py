@@ -99,6 +99,8 @@ class C2FParams:
         (the paper). Not in Algorithm 1. Why: a plug part-way into a tight hole (fits of
         0.1 mm and less) that stalls gets the next step's perturbation of up to noise_m and the
         policy's yaw correction, both commanded against the hole's walls, which wedges it.
+        Measured against that guess on validation objects and kept off: the wiggle frees
+        wedged plugs more often than it wedges them (docs/RESULTS.md, "Session 20").
     max_steps / max_time_s: limits for the calling loop (not used by c2f_step itself).
     """
 
