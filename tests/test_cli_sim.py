@@ -26,10 +26,17 @@ def test_objects_json():
 
 
 def test_sim_check_user_file():
-    p = run("sim", "check", "--object", str(EXAMPLE), "--seed", "7", "--json")
+    # the file as the positional argument, the way users type it (`--object` is the same)
+    p = run("sim", "check", str(EXAMPLE), "--seed", "7", "--json")
     r = json.loads(p.stdout.strip().splitlines()[-1])
     assert r["object"] == "hex-12" and r["inserted"] is True and r["depth_mm"] > 9.6
     assert {"steps", "sim_time_s"} <= set(r)
+
+
+def test_sim_check_wants_one_object():
+    for args in ((), ("a.toml", "--object", "b.toml")):
+        p = run("sim", "check", *args, check=False)
+        assert p.returncode == 2 and ("is required" in p.stderr or "not allowed with" in p.stderr), p.stderr
 
 
 def test_sim_check_notes_a_symmetry_raised_to_the_profiles_own(tmp_path):

@@ -23,7 +23,7 @@ def cmd_sim_check(a) -> int:
 
     if a.clearance_mm is not None:
         number(a.clearance_mm, "--clearance-mm", 0.01, 5.0)
-    spec = resolve(a.object)
+    spec = resolve(_object(a))
     out = check_object(spec, a.seed, WorkcellConfig(clearance_mm=a.clearance_mm))
     if a.json:
         print(json.dumps(out))
@@ -84,7 +84,7 @@ def cmd_render(a) -> int:
 
     from sim.regions import SweepBox
 
-    spec = resolve(a.object)
+    spec = resolve(_object(a))
     wc = _workcell(a, spec)
     rng = np.random.default_rng(a.seed)
     wc.randomize(rng)
@@ -107,10 +107,22 @@ def cmd_render(a) -> int:
 COMMANDS = ('sim', 'render')
 
 
+def _object_argument(parser) -> None:
+    """The object, as `--object NAME_OR_PATH` or as the one positional argument (users type
+    `studio sim check my_part.toml`); exactly one of the two."""
+    g = parser.add_mutually_exclusive_group(required=True)
+    g.add_argument("object_pos", nargs="?", metavar="OBJECT", help="library name or path to a .toml object file")
+    g.add_argument("--object", help="the same, as an option")
+
+
+def _object(a) -> str:
+    return a.object if a.object is not None else a.object_pos
+
+
 def register(sub, groups) -> None:
     sim = groups.get("sim", "workcell checks")
     s = sim.add_parser("check", help="guided insertion in a freshly randomised scene")
-    s.add_argument("--object", required=True, help="library name or path to a .toml object file")
+    _object_argument(s)
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--clearance-mm", type=float, default=None, help="override the object's clearance")
     s.add_argument("--json", action="store_true")
@@ -125,7 +137,7 @@ def register(sub, groups) -> None:
     s.set_defaults(fn=cmd_sim_table)
 
     s = sub.add_parser("render", help="save both wrist views from a random sweep-box pose")
-    s.add_argument("--object", required=True)
+    _object_argument(s)
     s.add_argument("--out", required=True)
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--size", type=int, default=None, help="image size in px (default: config)")
