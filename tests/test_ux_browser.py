@@ -26,7 +26,7 @@ import numpy as np
 import pytest
 
 from tools.page_gizmo import drag, project, wait_frames
-from tools.studio_server import dismiss_webgl_notice, draw_3d_view, free_port, launch_chromium
+from tools.studio_server import bound_socket, dismiss_webgl_notice, draw_3d_view, free_port, launch_chromium
 
 pytest.importorskip("playwright.sync_api")
 if not Path("/usr/bin/chromium").exists():
@@ -44,7 +44,12 @@ class InProcessStudio:
         from studio.security import OriginPolicy
         from studio.web import WebView
 
-        self.port, self.api_port = free_port(), free_port()
+        # The API's socket is bound here and handed to uvicorn, so nothing can take its port
+        # before it listens (the full suite once failed so: "address already in use"), and
+        # the page's port, picked while it is held, cannot be the same number.
+        api_sock = bound_socket()
+        self.api_port = api_sock.getsockname()[1]
+        self.port = free_port()
         # the insertions use the oracle controller (fast; no policy needed)
         self.app = StudioApp(StudioConfig(object="rectangle", data_dir=str(tmp / "data"))).start()
         policy = OriginPolicy.for_bind("127.0.0.1", [self.port, self.api_port], token_mode=False)
@@ -55,7 +60,7 @@ class InProcessStudio:
         cfg = uvicorn.Config(create_api(self.app, policy=policy), host="127.0.0.1", port=self.api_port,
                              log_level="warning", access_log=False)
         self.http = uvicorn.Server(cfg)
-        self._t = threading.Thread(target=self.http.run, daemon=True)
+        self._t = threading.Thread(target=self.http.run, kwargs={"sockets": [api_sock]}, daemon=True)
         self._t.start()
         self.api = f"http://127.0.0.1:{self.api_port}"
         self.page = f"http://127.0.0.1:{self.port}/"

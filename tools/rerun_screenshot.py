@@ -49,7 +49,7 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
-from tools.studio_server import free_port, launch_chromium  # noqa: E402
+from tools.studio_server import free_ports, launch_chromium  # noqa: E402
 
 RERUN = str(Path(sys.executable).with_name("rerun"))
 OUT_PNG = ROOT / "docs" / "screenshots" / "rerun_rollout_viewer.png"
@@ -87,7 +87,7 @@ class WebViewer:
 
     def __init__(self, rrd: Path, home: Path, timeout: float = 60.0):
         self.rrd = Path(rrd)
-        self.web, self.grpc = free_port(), free_port()
+        self.web, self.grpc = free_ports(2)
         self.log_path = home / "rerun_serve_web.log"
         env = analytics_off_env(home)
         self._log = open(self.log_path, "wb")

@@ -30,11 +30,33 @@ def launch_chromium(playwright, **kw):
 
 
 def free_port() -> int:
+    """A loopback port free a moment ago. Another process may take it before it is bound:
+    where the server can take a socket, prefer `bound_socket`."""
     s = socket.socket()
     s.bind(("127.0.0.1", 0))
     p = s.getsockname()[1]
     s.close()
     return p
+
+
+def free_ports(n: int) -> list[int]:
+    """n distinct loopback ports free a moment ago (all bound at once, so no two are equal;
+    two `free_port()` calls in a row may return the same number)."""
+    socks = [bound_socket() for _ in range(n)]
+    try:
+        return [s.getsockname()[1] for s in socks]
+    finally:
+        for s in socks:
+            s.close()
+
+
+def bound_socket() -> socket.socket:
+    """A socket bound to a fresh loopback port and kept: hand it to the server (uvicorn's
+    `Server.run(sockets=[...])`) so no other bind can take the port in between, and while it
+    is held `free_port` cannot return the same number."""
+    s = socket.socket()
+    s.bind(("127.0.0.1", 0))
+    return s
 
 
 def tiny_checkpoint(path: Path) -> Path:
@@ -66,7 +88,7 @@ class StudioServer:
 
     def __init__(self, tmp: Path, *, checkpoint: Path | None = None, headless: bool = False,
                  host: str = "127.0.0.1", env: dict | None = None, extra: list[str] | None = None):
-        self.port, self.api_port = free_port(), free_port()
+        self.port, self.api_port = free_ports(2)
         self.tmp = Path(tmp)
         self.data_dir = self.tmp / "studio-data"
         self.log_path = self.tmp / f"serve-{self.api_port}.log"
