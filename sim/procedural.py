@@ -84,6 +84,18 @@ RANGES: dict[str, Ranges] = {
 #: "wide-tight": the wide universe at fits of 0.04-0.2 mm only, the fits outside authors'
 #: real parts have (USB, jacks, hex keys, splines) and where every checkpoint fails most.
 RANGES["wide-tight"] = replace(RANGES["wide"], name="wide-tight", clearance_mm=(0.04, 0.2))
+#: "wide-small": small plugs (the families scaled by 0.2-0.6: pins, keys and bits of ~1-18
+#: mm) in housings that barely enclose the hole (8-24 mm, walls from 2 mm), as screw heads,
+#: barrel jacks and fixture blocks are. The wide universe draws its housings independently of
+#: the plug, so a small plug almost always sits in a large block; outside authors' small
+#: parts sit in 10-12 mm ones, and the policy misreads those scenes by centimetres.
+RANGES["wide-small"] = replace(RANGES["wide"], name="wide-small", scale=(0.2, 0.6), housing_mm=(8.0, 24.0),
+                               housing_height_mm=(5.0, 20.0), depth_mm=(3.0, 20.0), min_feature_mm=0.8)
+#: "wide-large": large plugs (scaled 1.6-3.2×, reaching 36 mm from the axis: pipes, tubes and
+#: connectors of 50-70 mm) in housings up to 100 mm, where the wide universe stops at ~55 mm
+#: and the policy over-reads the offsets of a 50 mm pipe by about 1.5-2×.
+RANGES["wide-large"] = replace(RANGES["wide"], name="wide-large", reach_mm=36.0, scale=(1.6, 3.2),
+                               housing_mm=(40.0, 100.0), housing_height_mm=(12.0, 45.0))
 
 
 def ranges_named(name: str | Ranges) -> Ranges:
