@@ -101,6 +101,18 @@ class C2FParams:
         policy's yaw correction, both commanded against the hole's walls, which wedges it.
         Measured against that guess on validation objects and kept off: the wiggle frees
         wedged plugs more often than it wedges them (docs/RESULTS.md, "Session 20").
+    damp_reversals: the free-space steps (phases 1 and 2) move xy by ``xy_gain · Δxy``
+        instead of the whole Δxy, where the calling loop starts ``xy_gain`` at 1 and halves it
+        (down to min_xy_gain) each time the policy's world-frame Δxy reverses between two
+        consecutive phase-1/2 iterations (:func:`reversal_gain`). False = the paper (gain 1).
+        Not in Algorithm 1. Why: a policy that over-reads the offset by a factor k makes the
+        full step overshoot by (k - 1)·Δ; for k ≥ 2 (a 50 mm pipe read 1.5-2× too far) the
+        coarse phase swings across the socket for the whole episode. With the gain halved
+        after each swing, k·gain falls below 2 and the loop converges; a policy that reads
+        offsets well never reverses by more than reversal_min_m and keeps the paper's step.
+    reversal_min_m: both Δxy of a reversal must exceed this (m): smaller ones are the
+        policy's noise around an aligned plug, not an overshoot.
+    min_xy_gain: the floor of the halving.
     max_steps / max_time_s: limits for the calling loop (not used by c2f_step itself).
     """
 
@@ -119,6 +131,9 @@ class C2FParams:
     contact_press_m: float | None = None
     hold_while_descending: bool = True
     hold_in_hole_m: float | None = None
+    damp_reversals: bool = False
+    reversal_min_m: float = 0.003
+    min_xy_gain: float = 0.25
     max_steps: int = 60
     max_time_s: float = 60.0
 
@@ -128,6 +143,8 @@ class C2FParams:
         if self.contact_press_m is not None and not self.contact_press_m > self.stall_m:
             raise ValueError(f"contact_press_m = {self.contact_press_m} m must exceed stall_m = {self.stall_m} m "
                              f"(a lighter press never reads as a descent); use none for Algorithm 1's d_z")
+        if not 0.0 < self.min_xy_gain <= 1.0:
+            raise ValueError(f"min_xy_gain = {self.min_xy_gain} must lie in (0, 1] (a fraction of the step)")
 
 
 def c2f_overrides(items) -> dict:
@@ -169,9 +186,27 @@ def c2f_overrides(items) -> dict:
     return out
 
 
+def reversal_gain(gain: float, dxy_prev_world, dxy_world, params: C2FParams) -> float:
+    """The next free-space xy gain of ``damp_reversals``: ``gain`` halved (not below
+    min_xy_gain) when the policy's Δxy reversed between two consecutive phase-1/2 iterations
+    (cosine below -0.5, both longer than reversal_min_m), else ``gain`` unchanged.
+
+    dxy_prev_world / dxy_world: (2,) world-frame Δxy (m) of the previous phase-1/2 iteration
+    (None: there was none) and of this one. Returns 1.0 when damp_reversals is off."""
+    if not params.damp_reversals:
+        return 1.0
+    if dxy_prev_world is None:
+        return gain
+    a, b = np.asarray(dxy_prev_world, dtype=np.float64), np.asarray(dxy_world, dtype=np.float64)
+    na, nb = float(np.hypot(*a)), float(np.hypot(*b))
+    if min(na, nb) > params.reversal_min_m and float(a @ b) < -0.5 * na * nb:
+        return max(params.min_xy_gain, 0.5 * gain)
+    return gain
+
+
 def c2f_step(p, delta_p, params: C2FParams, rng: np.random.Generator, *,
              stalled: bool = False, descending: bool = False,
-             in_hole: bool = False) -> tuple[np.ndarray, int]:
+             in_hole: bool = False, xy_gain: float = 1.0) -> tuple[np.ndarray, int]:
     """One coarse-to-fine iteration.
 
     Args:
@@ -184,15 +219,19 @@ def c2f_step(p, delta_p, params: C2FParams, rng: np.random.Generator, *,
             (used by hold_while_descending only).
         in_hole: the measured tip lies more than hold_in_hole_m below where the plug first
             rested on a face (used by hold_in_hole_m only; the caller tracks that height).
+        xy_gain: the fraction of Δxy that phases 1 and 2 move (damp_reversals; the caller
+            tracks it with :func:`reversal_gain`); phase 3 always moves the whole Δxy.
     Returns:
         (p_next (4,) float64 world-frame waypoint, phase 1 | 2 | 3).
     """
     p = np.asarray(p, dtype=np.float64).reshape(4)
     d = np.asarray(delta_p, dtype=np.float64).reshape(4)
     g = oplus(p, d)
+    g_free = g.copy()                 # the free-space target: xy damped by xy_gain
+    g_free[:2] = p[:2] + xy_gain * (g[:2] - p[:2])
     if (math.hypot(d[0], d[1]) > params.xy_coarse_m or abs(d[3]) > params.yaw_coarse_rad
             or d[2] > params.z_miss_m):
-        return np.array([g[0], g[1], g[2] + params.H_m, g[3]]), PHASE_COARSE
+        return np.array([g_free[0], g_free[1], g[2] + params.H_m, g[3]]), PHASE_COARSE
     fine = g[2] + params.fine_z_gate_m < p[2] and not (stalled and params.stall_to_contact)
     press = params.dz_m
     if stalled and not fine and params.contact_press_m is not None:
@@ -201,7 +240,7 @@ def c2f_step(p, delta_p, params: C2FParams, rng: np.random.Generator, *,
     if params.max_push_below_goal_m is not None:
         z_next = max(z_next, g[2] - params.max_push_below_goal_m)
     if fine:
-        return np.array([g[0], g[1], z_next, g[3]]), PHASE_FINE
+        return np.array([g_free[0], g_free[1], z_next, g[3]]), PHASE_FINE
     if in_hole and params.hold_in_hole_m is not None and math.hypot(d[0], d[1]) <= params.noise_m:
         return np.array([p[0], p[1], z_next, p[3]]), PHASE_CONTACT     # no draw, as below
     if descending and params.hold_while_descending:

@@ -14,7 +14,7 @@ from typing import Callable
 import numpy as np
 import torch
 
-from policy.controller import C2FParams, PHASE_COARSE, c2f_step, direct_step, oracle_delta
+from policy.controller import C2FParams, PHASE_COARSE, PHASE_CONTACT, c2f_step, direct_step, oracle_delta, reversal_gain
 from policy.model import AGGREGATES
 from sim.pose import ominus, wrap_angle
 from sim.regions import StartRegion
@@ -195,6 +195,8 @@ class InsertionRollout:
         self.success = False
         self.perturbed_at: int | None = None
         self._z_face: float | None = None      # see C2FParams.hold_in_hole_m
+        self._xy_gain = 1.0                    # see C2FParams.damp_reversals
+        self._dxy_prev_world: np.ndarray | None = None
         lo, hi = self.cfg.perturb_at_iter
         self._perturb_iter = int(self.rng.integers(lo, hi + 1)) if self.cfg.perturb else None
 
@@ -245,8 +247,17 @@ class InsertionRollout:
                 self._z_face = float(p[2])  # m, world: the tip where the plug first rests on a face
             in_hole = bool(cfg.c2f.hold_in_hole_m is not None and self._z_face is not None
                            and p[2] < self._z_face - cfg.c2f.hold_in_hole_m)
+            c, s_ = math.cos(p[3]), math.sin(p[3])
+            dxy_world = np.array([c * d[0] - s_ * d[1], s_ * d[0] + c * d[1]])    # m, Δxy in the world frame
+            gain = reversal_gain(self._xy_gain, self._dxy_prev_world, dxy_world, cfg.c2f)
             p_next, phase = c2f_step(p, d, cfg.c2f, self.rng, stalled=stalled, descending=descending,
-                                     in_hole=in_hole)
+                                     in_hole=in_hole, xy_gain=gain)
+            # a reversal counts between consecutive free-space iterations only (phase 3 does not
+            # use the gain, and in contact the wiggle moves the plug on purpose)
+            if phase == PHASE_CONTACT:
+                self._dxy_prev_world = None
+            else:
+                self._xy_gain, self._dxy_prev_world = gain, dxy_world
         else:
             p_next, phase = direct_step(p, d), 0
         timeout = cfg.phase_timeout_s[phase - 1] if phase else cfg.baseline_timeout_s

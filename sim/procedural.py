@@ -69,6 +69,12 @@ class Ranges:
     min_feature_mm: float = 0.0
     wide_families: bool = False
 
+    def __post_init__(self):
+        # every socket is at least 3 mm shallower than its housing is high
+        if self.housing_height_mm[0] - 3.0 < self.depth_mm[0]:
+            raise ValueError(f"ranges {self.name!r}: a {self.housing_height_mm[0]:g} mm housing cannot hold a "
+                             f"{self.depth_mm[0]:g} mm deep socket under a 3 mm floor")
+
 
 #: The generator's universes (`studio objects generate --ranges NAME`). "wide" spans what
 #: object files users write and the standard universe never drew: pins of ~2 mm to plugs of
@@ -90,7 +96,7 @@ RANGES["wide-tight"] = replace(RANGES["wide"], name="wide-tight", clearance_mm=(
 #: the plug, so a small plug almost always sits in a large block; outside authors' small
 #: parts sit in 10-12 mm ones, and the policy misreads those scenes by centimetres.
 RANGES["wide-small"] = replace(RANGES["wide"], name="wide-small", scale=(0.2, 0.6), housing_mm=(8.0, 24.0),
-                               housing_height_mm=(5.0, 20.0), depth_mm=(3.0, 20.0), min_feature_mm=0.8)
+                               housing_height_mm=(6.0, 20.0), depth_mm=(3.0, 20.0), min_feature_mm=0.8)
 #: "wide-large": large plugs (scaled 1.6-3.2×, reaching 36 mm from the axis: pipes, tubes and
 #: connectors of 50-70 mm) in housings up to 100 mm, where the wide universe stops at ~55 mm
 #: and the policy over-reads the offsets of a 50 mm pipe by about 1.5-2×.

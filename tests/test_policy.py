@@ -23,7 +23,7 @@ from policy.augment import AugmentConfig, augment
 from policy.checkpoint import (CheckpointError, load_checkpoint, read_meta, read_train_state, save_checkpoint,
                                sidecar_path, state_dir)
 from policy.controller import (PHASE_COARSE, PHASE_CONTACT, PHASE_FINE, C2FParams, c2f_overrides, c2f_step,
-                               direct_step, oracle_delta)
+                               direct_step, oracle_delta, reversal_gain)
 from policy.diffusion import NoiseSchedule, squared_cosine_betas
 from policy.model import DeltaPolicy, DiffusionHead, PolicyConfig, compute_delta_stats
 from policy.resnet import RESNET18_TRUNK_PARAMS, ResNet18GN, count_params, gn_groups, load_imagenet_safetensors
@@ -585,6 +585,28 @@ def test_controller_phases_on_hand_made_cases():
     assert np.allclose(c2f_step(p, d, P, _rng(), in_hole=True)[0], c2f_step(p, d, P, _rng())[0])
 
 
+def test_reversal_gain_halves_on_a_swing_only():
+    """damp_reversals: the free-space gain halves when Δxy reverses (both above 3 mm), not
+    for a turn, a small reversal or the first iteration, and never below min_xy_gain; off,
+    it is 1 whatever came before; phases 1 and 2 move xy by the gain, phase 3 by the whole Δxy."""
+    on = C2FParams(damp_reversals=True)
+    assert reversal_gain(0.5, [0.01, 0.0], [-0.01, 0.001], C2FParams()) == 1.0
+    assert reversal_gain(1.0, None, [0.01, 0.0], on) == 1.0
+    assert reversal_gain(1.0, [0.01, 0.0], [-0.02, 0.002], on) == 0.5
+    assert reversal_gain(0.5, [0.01, 0.0], [0.0, 0.01], on) == 0.5            # a right angle is a turn
+    assert reversal_gain(1.0, [0.002, 0.0], [-0.01, 0.0], on) == 1.0          # 2 mm: noise
+    assert reversal_gain(0.25, [0.01, 0.0], [-0.01, 0.0], on) == 0.25         # the floor
+    with pytest.raises(ValueError, match="min_xy_gain"):
+        C2FParams(min_xy_gain=0.0)
+    p = np.array([0.5, 0.1, 0.10, 0.0])
+    q, ph = c2f_step(p, [0.04, 0.0, -0.05, 0.0], on, _rng(), xy_gain=0.5)
+    assert ph == PHASE_COARSE and q[0] == pytest.approx(0.52) and q[2] == pytest.approx(0.11)
+    q, ph = c2f_step(p, [0.01, 0.0, -0.05, 0.0], on, _rng(), xy_gain=0.5)
+    assert ph == PHASE_FINE and q[0] == pytest.approx(0.505)
+    d = [0.002, 0.0, -0.004, 0.0]
+    assert np.allclose(c2f_step(p, d, on, _rng(), xy_gain=0.5)[0], c2f_step(p, d, C2FParams(), _rng())[0])
+
+
 def test_controller_uses_oplus_in_tcp_yaw_frame():
     p = np.array([0.5, 0.1, 0.10, math.pi / 2])  # TCP x axis points along world +y
     d = np.array([0.01, 0.0, -0.05, 0.1])
@@ -745,3 +767,26 @@ def test_the_rollout_holds_a_plug_wedged_in_the_hole():
         t = r.iterate()
         assert t.phase == PHASE_CONTACT and np.allclose(t.p_next[:2], t.p_meas[:2]) and t.p_next[3] == t.p_meas[3]
         assert t.p_next[2] == pytest.approx(t.p_meas[2] - 0.005)
+
+
+def test_damped_reversals_converge_where_an_over_read_swings():
+    """A policy that reads every offset 2.2× too far: Algorithm 1's full step overshoots by
+    1.2× the error each iteration and the plug swings ever wider across the goal; with
+    damp_reversals the gain halves after the first swings and the error falls below 1 mm."""
+    from policy.rollout import InsertionRollout, RolloutConfig
+
+    def final_xy_error_mm(params):
+        wc = _ScriptedCell()
+        wc.floor = -1.0                                   # free space all the way down
+        wc.goal = np.array([0.53, 0.0, -0.10, 0.0])     # 30 mm off in x, 14 cm below
+        wc.move_to = lambda q, timeout_s, on_tick=None: setattr(wc, "p", np.asarray(q, dtype=float).copy())
+        wc.render = lambda: (None, None)
+        over = np.array([2.2, 2.2, 1.0, 1.0])
+        r = InsertionRollout(wc, lambda a, b: (ominus(wc.goal_true(), wc.tcp_pose(), 1) * over)[None],
+                             RolloutConfig(c2f=params, max_iters=10), start=np.array([0.5, 0.0, 0.040, 0.0]))
+        ticks = [r.iterate() for _ in range(10)]
+        assert all(t.phase in (PHASE_COARSE, PHASE_FINE) for t in ticks)   # never in contact here
+        return 1000 * float(np.hypot(*(wc.p[:2] - wc.goal[:2])))
+
+    assert final_xy_error_mm(C2FParams()) > 30.0
+    assert final_xy_error_mm(C2FParams(damp_reversals=True)) < 1.0
