@@ -38,7 +38,7 @@ WVAL=/work/runs/wide/objects_val
 ev() {  # out objects trials seed extra...
   local out=$O/$1 objs=$2 n=$3 s=$4; shift 4
   [ -f $out.json ] && return 0
-  $S eval --checkpoint $R/u11.safetensors --objects $objs --trials $n --seed $s --workers 2 "$@" \
+  $S eval --checkpoint $R/u11.safetensors --objects $objs --trials $n --seed $s --workers 2 --c2f damp_reversals=false "$@" \
       --json $out.json.tmp > $out.log 2>&1 && mv $out.json.tmp $out.json
 }
 for s in 0 1 2; do ev ext20val_u11_s$s results/external20/objects_val 10 $s; done
