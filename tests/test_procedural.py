@@ -297,3 +297,23 @@ def test_held_far_parts_are_held_off_their_centroid_and_only_when_named(tmp_path
     tight = [parse_object(d.text).socket.clearance_mm for i in range(30)
              for d in [draw_object(12, i, 0, None, "wide-tight")] if d.text]
     assert len(tight) >= 20 and all(0.04 <= c <= 0.2 for c in tight) and min(tight) < 0.07
+
+
+def test_the_scale_ends_draw_small_parts_in_snug_housings_and_large_plugs():
+    """wide-small: parts within 20 mm across (a 24 mm housing less two 2 mm walls) in housings of at most 24 mm; wide-large: plugs
+    reaching past the wide universe's 28 mm, housings within 100 mm. A universe whose housing
+    is too low for its socket is refused by name when defined."""
+    from dataclasses import replace
+
+    small = [parse_object(d.text) for i in range(30) for d in [draw_object(13, i, 0, None, "wide-small")] if d.text]
+    assert len(small) >= 20
+    for s in small:
+        g = profile_polygon(s.plug.profile)
+        assert max(abs(c) for c in g.bounds) <= 10.0 and max(s.socket.outer_mm[:2]) <= 24.0
+        assert s.socket.depth_mm <= s.socket.outer_mm[2] - 3.0 + 1e-6
+    large = [parse_object(d.text) for i in range(30) for d in [draw_object(14, i, 0, None, "wide-large")] if d.text]
+    assert len(large) >= 15
+    reach = [max(abs(c) for c in profile_polygon(s.plug.profile).bounds) for s in large]
+    assert max(reach) > 28.0 and max(reach) <= 36.0 and all(max(s.socket.outer_mm[:2]) <= 100.0 for s in large)
+    with pytest.raises(ValueError, match="cannot hold a 3 mm deep socket"):
+        replace(RANGES["wide"], name="bad", housing_height_mm=(5.0, 20.0))
