@@ -60,7 +60,7 @@ PHASE_CONTACT = 3
 class C2FParams:
     """Thresholds of Algorithm 1 (SI units: m, rad, s). Defaults are the paper's, except the
     two rules for a plug in contact that Algorithm 1 does not have, each chosen on validation
-    objects (docs/RESULTS.md): stall_to_contact and hold_while_descending (both on).
+    objects (docs/RESULTS.md): stall_to_contact, hold_while_descending and damp_reversals (all on).
 
     xy_coarse_m: ‖Δxy‖ above this → phase 1 (2 cm).
     yaw_coarse_rad: |Δψ| above this → phase 1 (20°).
@@ -105,6 +105,8 @@ class C2FParams:
         instead of the whole Δxy, where the calling loop starts ``xy_gain`` at 1 and halves it
         (down to min_xy_gain) each time the policy's world-frame Δxy reverses between two
         consecutive phase-1/2 iterations (:func:`reversal_gain`). False = the paper (gain 1).
+        On by default: chosen on validation objects by a rule fixed before the runs
+        (docs/RESULTS.md, "Session 21"; results/universe/damp).
         Not in Algorithm 1. Why: a policy that over-reads the offset by a factor k makes the
         full step overshoot by (k - 1)·Δ; for k ≥ 2 (a 50 mm pipe read 1.5-2× too far) the
         coarse phase swings across the socket for the whole episode. With the gain halved
@@ -131,7 +133,7 @@ class C2FParams:
     contact_press_m: float | None = None
     hold_while_descending: bool = True
     hold_in_hole_m: float | None = None
-    damp_reversals: bool = False
+    damp_reversals: bool = True
     reversal_min_m: float = 0.003
     min_xy_gain: float = 0.25
     max_steps: int = 60

@@ -589,8 +589,9 @@ def test_reversal_gain_halves_on_a_swing_only():
     """damp_reversals: the free-space gain halves when Δxy reverses (both above 3 mm), not
     for a turn, a small reversal or the first iteration, and never below min_xy_gain; off,
     it is 1 whatever came before; phases 1 and 2 move xy by the gain, phase 3 by the whole Δxy."""
-    on = C2FParams(damp_reversals=True)
-    assert reversal_gain(0.5, [0.01, 0.0], [-0.01, 0.001], C2FParams()) == 1.0
+    on = C2FParams()
+    assert on.damp_reversals                              # the default since session 21
+    assert reversal_gain(0.5, [0.01, 0.0], [-0.01, 0.001], C2FParams(damp_reversals=False)) == 1.0
     assert reversal_gain(1.0, None, [0.01, 0.0], on) == 1.0
     assert reversal_gain(1.0, [0.01, 0.0], [-0.02, 0.002], on) == 0.5
     assert reversal_gain(0.5, [0.01, 0.0], [0.0, 0.01], on) == 0.5            # a right angle is a turn
@@ -604,7 +605,7 @@ def test_reversal_gain_halves_on_a_swing_only():
     q, ph = c2f_step(p, [0.01, 0.0, -0.05, 0.0], on, _rng(), xy_gain=0.5)
     assert ph == PHASE_FINE and q[0] == pytest.approx(0.505)
     d = [0.002, 0.0, -0.004, 0.0]
-    assert np.allclose(c2f_step(p, d, on, _rng(), xy_gain=0.5)[0], c2f_step(p, d, C2FParams(), _rng())[0])
+    assert np.allclose(c2f_step(p, d, on, _rng(), xy_gain=0.5)[0], c2f_step(p, d, on, _rng())[0])
 
 
 def test_controller_uses_oplus_in_tcp_yaw_frame():
@@ -788,5 +789,5 @@ def test_damped_reversals_converge_where_an_over_read_swings():
         assert all(t.phase in (PHASE_COARSE, PHASE_FINE) for t in ticks)   # never in contact here
         return 1000 * float(np.hypot(*(wc.p[:2] - wc.goal[:2])))
 
-    assert final_xy_error_mm(C2FParams()) > 30.0
-    assert final_xy_error_mm(C2FParams(damp_reversals=True)) < 1.0
+    assert final_xy_error_mm(C2FParams(damp_reversals=False)) > 30.0
+    assert final_xy_error_mm(C2FParams()) < 1.0
