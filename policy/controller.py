@@ -115,6 +115,8 @@ class C2FParams:
     reversal_min_m: both Δxy of a reversal must exceed this (m): smaller ones are the
         policy's noise around an aligned plug, not an overshoot.
     min_xy_gain: the floor of the halving.
+    reversals_to_damp: how many reversals in a row (between consecutive phase-1/2
+        iterations) it takes before the gain halves (1: every reversal halves it).
     max_steps / max_time_s: limits for the calling loop (not used by c2f_step itself).
     """
 
@@ -136,6 +138,7 @@ class C2FParams:
     damp_reversals: bool = True
     reversal_min_m: float = 0.003
     min_xy_gain: float = 0.25
+    reversals_to_damp: int = 1
     max_steps: int = 60
     max_time_s: float = 60.0
 
@@ -145,6 +148,8 @@ class C2FParams:
         if self.contact_press_m is not None and not self.contact_press_m > self.stall_m:
             raise ValueError(f"contact_press_m = {self.contact_press_m} m must exceed stall_m = {self.stall_m} m "
                              f"(a lighter press never reads as a descent); use none for Algorithm 1's d_z")
+        if self.reversals_to_damp < 1:
+            raise ValueError(f"reversals_to_damp = {self.reversals_to_damp} must be at least 1")
         if not 0.0 < self.min_xy_gain <= 1.0:
             raise ValueError(f"min_xy_gain = {self.min_xy_gain} must lie in (0, 1] (a fraction of the step)")
 
@@ -188,22 +193,26 @@ def c2f_overrides(items) -> dict:
     return out
 
 
-def reversal_gain(gain: float, dxy_prev_world, dxy_world, params: C2FParams) -> float:
-    """The next free-space xy gain of ``damp_reversals``: ``gain`` halved (not below
-    min_xy_gain) when the policy's Δxy reversed between two consecutive phase-1/2 iterations
-    (cosine below -0.5, both longer than reversal_min_m), else ``gain`` unchanged.
+def reversal_gain(gain: float, run: int, dxy_prev_world, dxy_world, params: C2FParams) -> tuple[float, int]:
+    """The next free-space xy gain of ``damp_reversals`` and the count of reversals in a row.
+
+    A reversal: the policy's Δxy turned by more than 120° (cosine below -0.5) between two
+    consecutive phase-1/2 iterations, both longer than reversal_min_m. The gain halves (not
+    below min_xy_gain) at each reversal that makes the run reach reversals_to_damp or more;
+    anything else leaves it as it is and, when not a reversal, ends the run.
 
     dxy_prev_world / dxy_world: (2,) world-frame Δxy (m) of the previous phase-1/2 iteration
-    (None: there was none) and of this one. Returns 1.0 when damp_reversals is off."""
+    (None: there was none) and of this one. Returns (1.0, 0) when damp_reversals is off."""
     if not params.damp_reversals:
-        return 1.0
+        return 1.0, 0
     if dxy_prev_world is None:
-        return gain
+        return gain, 0
     a, b = np.asarray(dxy_prev_world, dtype=np.float64), np.asarray(dxy_world, dtype=np.float64)
     na, nb = float(np.hypot(*a)), float(np.hypot(*b))
-    if min(na, nb) > params.reversal_min_m and float(a @ b) < -0.5 * na * nb:
-        return max(params.min_xy_gain, 0.5 * gain)
-    return gain
+    if not (min(na, nb) > params.reversal_min_m and float(a @ b) < -0.5 * na * nb):
+        return gain, 0
+    run += 1
+    return (max(params.min_xy_gain, 0.5 * gain) if run >= params.reversals_to_damp else gain), run
 
 
 def c2f_step(p, delta_p, params: C2FParams, rng: np.random.Generator, *,

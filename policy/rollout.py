@@ -197,6 +197,7 @@ class InsertionRollout:
         self._z_face: float | None = None      # see C2FParams.hold_in_hole_m
         self._xy_gain = 1.0                    # see C2FParams.damp_reversals
         self._dxy_prev_world: np.ndarray | None = None
+        self._reversal_run = 0
         lo, hi = self.cfg.perturb_at_iter
         self._perturb_iter = int(self.rng.integers(lo, hi + 1)) if self.cfg.perturb else None
 
@@ -249,15 +250,15 @@ class InsertionRollout:
                            and p[2] < self._z_face - cfg.c2f.hold_in_hole_m)
             c, s_ = math.cos(p[3]), math.sin(p[3])
             dxy_world = np.array([c * d[0] - s_ * d[1], s_ * d[0] + c * d[1]])    # m, Δxy in the world frame
-            gain = reversal_gain(self._xy_gain, self._dxy_prev_world, dxy_world, cfg.c2f)
+            gain, run = reversal_gain(self._xy_gain, self._reversal_run, self._dxy_prev_world, dxy_world, cfg.c2f)
             p_next, phase = c2f_step(p, d, cfg.c2f, self.rng, stalled=stalled, descending=descending,
                                      in_hole=in_hole, xy_gain=gain)
             # a reversal counts between consecutive free-space iterations only (phase 3 does not
             # use the gain, and in contact the wiggle moves the plug on purpose)
             if phase == PHASE_CONTACT:
-                self._dxy_prev_world = None
+                self._dxy_prev_world, self._reversal_run = None, 0
             else:
-                self._xy_gain, self._dxy_prev_world = gain, dxy_world
+                self._xy_gain, self._reversal_run, self._dxy_prev_world = gain, run, dxy_world
         else:
             p_next, phase = direct_step(p, d), 0
         timeout = cfg.phase_timeout_s[phase - 1] if phase else cfg.baseline_timeout_s

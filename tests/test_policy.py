@@ -591,14 +591,19 @@ def test_reversal_gain_halves_on_a_swing_only():
     it is 1 whatever came before; phases 1 and 2 move xy by the gain, phase 3 by the whole Δxy."""
     on = C2FParams()
     assert on.damp_reversals                              # the default since session 21
-    assert reversal_gain(0.5, [0.01, 0.0], [-0.01, 0.001], C2FParams(damp_reversals=False)) == 1.0
-    assert reversal_gain(1.0, None, [0.01, 0.0], on) == 1.0
-    assert reversal_gain(1.0, [0.01, 0.0], [-0.02, 0.002], on) == 0.5
-    assert reversal_gain(0.5, [0.01, 0.0], [0.0, 0.01], on) == 0.5            # a right angle is a turn
-    assert reversal_gain(1.0, [0.002, 0.0], [-0.01, 0.0], on) == 1.0          # 2 mm: noise
-    assert reversal_gain(0.25, [0.01, 0.0], [-0.01, 0.0], on) == 0.25         # the floor
+    assert reversal_gain(0.5, 3, [0.01, 0.0], [-0.01, 0.001], C2FParams(damp_reversals=False)) == (1.0, 0)
+    assert reversal_gain(1.0, 0, None, [0.01, 0.0], on) == (1.0, 0)
+    assert reversal_gain(1.0, 0, [0.01, 0.0], [-0.02, 0.002], on) == (0.5, 1)
+    assert reversal_gain(0.5, 1, [0.01, 0.0], [0.0, 0.01], on) == (0.5, 0)      # a right angle is a turn
+    assert reversal_gain(1.0, 0, [0.002, 0.0], [-0.01, 0.0], on) == (1.0, 0)    # 2 mm: noise
+    assert reversal_gain(0.25, 4, [0.01, 0.0], [-0.01, 0.0], on) == (0.25, 5)   # the floor
+    two = C2FParams(reversals_to_damp=2)                  # one overshoot is not a swing
+    assert reversal_gain(1.0, 0, [0.01, 0.0], [-0.01, 0.0], two) == (1.0, 1)
+    assert reversal_gain(1.0, 1, [-0.01, 0.0], [0.01, 0.0], two) == (0.5, 2)
     with pytest.raises(ValueError, match="min_xy_gain"):
         C2FParams(min_xy_gain=0.0)
+    with pytest.raises(ValueError, match="reversals_to_damp"):
+        C2FParams(reversals_to_damp=0)
     p = np.array([0.5, 0.1, 0.10, 0.0])
     q, ph = c2f_step(p, [0.04, 0.0, -0.05, 0.0], on, _rng(), xy_gain=0.5)
     assert ph == PHASE_COARSE and q[0] == pytest.approx(0.52) and q[2] == pytest.approx(0.11)
@@ -791,3 +796,4 @@ def test_damped_reversals_converge_where_an_over_read_swings():
 
     assert final_xy_error_mm(C2FParams(damp_reversals=False)) > 30.0
     assert final_xy_error_mm(C2FParams()) < 1.0
+    assert final_xy_error_mm(C2FParams(reversals_to_damp=2)) < 1.0
