@@ -116,7 +116,10 @@ class C2FParams:
         policy's noise around an aligned plug, not an overshoot.
     min_xy_gain: the floor of the halving.
     reversals_to_damp: how many reversals in a row (between consecutive phase-1/2
-        iterations) it takes before the gain halves (1: every reversal halves it).
+        iterations) it takes before the gain halves (1: every reversal halves it). 2 by
+        default, chosen on validation objects after 1 had been the default
+        (results/universe/damp/RULE2.md): a single overshoot of the first coarse step is not
+        a swing, and halving the gain for it left later steps short.
     max_steps / max_time_s: limits for the calling loop (not used by c2f_step itself).
     """
 
@@ -138,7 +141,7 @@ class C2FParams:
     damp_reversals: bool = True
     reversal_min_m: float = 0.003
     min_xy_gain: float = 0.25
-    reversals_to_damp: int = 1
+    reversals_to_damp: int = 2
     max_steps: int = 60
     max_time_s: float = 60.0
 

@@ -593,13 +593,15 @@ def test_reversal_gain_halves_on_a_swing_only():
     assert on.damp_reversals                              # the default since session 21
     assert reversal_gain(0.5, 3, [0.01, 0.0], [-0.01, 0.001], C2FParams(damp_reversals=False)) == (1.0, 0)
     assert reversal_gain(1.0, 0, None, [0.01, 0.0], on) == (1.0, 0)
-    assert reversal_gain(1.0, 0, [0.01, 0.0], [-0.02, 0.002], on) == (0.5, 1)
-    assert reversal_gain(0.5, 1, [0.01, 0.0], [0.0, 0.01], on) == (0.5, 0)      # a right angle is a turn
-    assert reversal_gain(1.0, 0, [0.002, 0.0], [-0.01, 0.0], on) == (1.0, 0)    # 2 mm: noise
-    assert reversal_gain(0.25, 4, [0.01, 0.0], [-0.01, 0.0], on) == (0.25, 5)   # the floor
-    two = C2FParams(reversals_to_damp=2)                  # one overshoot is not a swing
-    assert reversal_gain(1.0, 0, [0.01, 0.0], [-0.01, 0.0], two) == (1.0, 1)
-    assert reversal_gain(1.0, 1, [-0.01, 0.0], [0.01, 0.0], two) == (0.5, 2)
+    one = C2FParams(reversals_to_damp=1)                  # every reversal halves the gain
+    assert reversal_gain(1.0, 0, [0.01, 0.0], [-0.02, 0.002], one) == (0.5, 1)
+    assert reversal_gain(0.5, 1, [0.01, 0.0], [0.0, 0.01], one) == (0.5, 0)      # a right angle is a turn
+    assert reversal_gain(1.0, 0, [0.002, 0.0], [-0.01, 0.0], one) == (1.0, 0)    # 2 mm: noise
+    assert reversal_gain(0.25, 4, [0.01, 0.0], [-0.01, 0.0], one) == (0.25, 5)   # the floor
+    assert on.reversals_to_damp == 2                      # the default: one overshoot is not a swing
+    assert reversal_gain(1.0, 0, [0.01, 0.0], [-0.01, 0.0], on) == (1.0, 1)
+    assert reversal_gain(1.0, 1, [-0.01, 0.0], [0.01, 0.0], on) == (0.5, 2)
+    assert reversal_gain(0.5, 2, [0.01, 0.0], [-0.01, 0.0], on) == (0.25, 3)
     with pytest.raises(ValueError, match="min_xy_gain"):
         C2FParams(min_xy_gain=0.0)
     with pytest.raises(ValueError, match="reversals_to_damp"):
@@ -796,4 +798,4 @@ def test_damped_reversals_converge_where_an_over_read_swings():
 
     assert final_xy_error_mm(C2FParams(damp_reversals=False)) > 30.0
     assert final_xy_error_mm(C2FParams()) < 1.0
-    assert final_xy_error_mm(C2FParams(reversals_to_damp=2)) < 1.0
+    assert final_xy_error_mm(C2FParams(reversals_to_damp=1)) < 1.0
