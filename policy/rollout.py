@@ -16,7 +16,7 @@ import torch
 
 from policy.controller import C2FParams, PHASE_COARSE, PHASE_CONTACT, c2f_step, direct_step, oracle_delta, reversal_gain
 from policy.model import AGGREGATES
-from sim.pose import ominus, wrap_angle
+from sim.pose import ominus, oplus, wrap_angle
 from sim.regions import StartRegion
 from sim.workcell import Workcell
 
@@ -248,8 +248,7 @@ class InsertionRollout:
                 self._z_face = float(p[2])  # m, world: the tip where the plug first rests on a face
             in_hole = bool(cfg.c2f.hold_in_hole_m is not None and self._z_face is not None
                            and p[2] < self._z_face - cfg.c2f.hold_in_hole_m)
-            c, s_ = math.cos(p[3]), math.sin(p[3])
-            dxy_world = np.array([c * d[0] - s_ * d[1], s_ * d[0] + c * d[1]])    # m, Δxy in the world frame
+            dxy_world = oplus(p, d)[:2] - p[:2]     # m, the policy's Δxy in the world frame
             gain, run = reversal_gain(self._xy_gain, self._reversal_run, self._dxy_prev_world, dxy_world, cfg.c2f)
             p_next, phase = c2f_step(p, d, cfg.c2f, self.rng, stalled=stalled, descending=descending,
                                      in_hole=in_hole, xy_gain=gain)

@@ -32,8 +32,7 @@ def launch_chromium(playwright, **kw):
 def free_port() -> int:
     """A loopback port free a moment ago. Another process may take it before it is bound:
     where the server can take a socket, prefer `bound_socket`."""
-    s = socket.socket()
-    s.bind(("127.0.0.1", 0))
+    s = bound_socket()
     p = s.getsockname()[1]
     s.close()
     return p

@@ -1,9 +1,14 @@
 #!/bin/bash
-# Session 21: validation of `damp_reversals` (RULE.md, fixed before the runs), shipped u9,
-# K = 32. Resumable (a finished JSON is kept).
+# Session 21: validation of a `damp_reversals` candidate, shipped u9, K = 32:
+#   bash results/universe/damp/run.sh      # the first: every reversal halves the gain (RULE.md)
+#   bash results/universe/damp/run.sh 2    # the second: from the second in a row (RULE2.md)
+# Each rule was fixed before its runs. The candidate's reversals_to_damp is named, so the
+# runs do not follow a later change of the default. Resumable (a finished JSON is kept).
 set -e
 cd "$(dirname "$0")/../../.."
 export MUJOCO_GL=egl PYTHONUNBUFFERED=1
+K=${1:-1}
+case $K in 1) TAG=damp ;; 2) TAG=damp2 ;; *) echo "candidate must be 1 or 2, got $K" >&2; exit 2 ;; esac
 R=results/universe/damp
 VAL=/work/runs/universe/objects_val
 WVAL=/work/runs/wide/objects_val
@@ -12,10 +17,11 @@ WVAL=/work/runs/wide/objects_val
 ev() {  # name objects trials seed extra...
   local out=$R/$1 objs=$2 n=$3 s=$4; shift 4
   [ -f $out.json ] && return 0
-  .venv/bin/studio eval --objects $objs --trials $n --seed $s --workers 2 --c2f damp_reversals=true "$@" \
+  .venv/bin/studio eval --objects $objs --trials $n --seed $s --workers 2 \
+      --c2f damp_reversals=true --c2f reversals_to_damp=$K "$@" \
       --json $out.json.tmp > $out.log 2>&1 && mv $out.json.tmp $out.json
 }
-for s in 0 1 2; do ev ext20val_damp_s$s results/external20/objects_val 10 $s; done
-for s in 0 1 2; do ev procval_damp_s$s $VAL 5 $s; done
-ev procval_c01_damp_s0 $VAL 5 0 --clearance-mm 0.1
-ev wideval_damp_s0 $WVAL 5 0
+for s in 0 1 2; do ev ext20val_${TAG}_s$s results/external20/objects_val 10 $s; done
+for s in 0 1 2; do ev procval_${TAG}_s$s $VAL 5 $s; done
+ev procval_c01_${TAG}_s0 $VAL 5 0 --clearance-mm 0.1
+ev wideval_${TAG}_s0 $WVAL 5 0
