@@ -11,7 +11,7 @@ R=results/universe/damp
 ev() {  # out checkpoint objects seed
   local out=$R/$1; [ -f $out.json ] && return 0
   .venv/bin/studio eval --checkpoint $2 --objects $3 --trials 10 --seed $4 --workers 2 \
-      --json $out.json.tmp > $out.log 2>&1 && mv $out.json.tmp $out.json
+      --c2f damp_reversals=true --c2f reversals_to_damp=2 --json $out.json.tmp > $out.log 2>&1 && mv $out.json.tmp $out.json
 }
 U9=checkpoints/generalist.safetensors
 V8=checkpoints/paper_generalist.safetensors
